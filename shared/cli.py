@@ -75,33 +75,41 @@ def cmd_linearize(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _design(args: argparse.Namespace) -> tuple[Any, Any, str, str]:
+    """Design with the seed's weights (or the given ones) on the linearised rig."""
     from pendulab.linearize import linearize
+    from pendulab.lqr import lqr, lqrd
 
     p, source = _load_params(args.rig, args.params)
-    Q = _parse_diagonal(args.Q, "--Q")
-    R = _parse_diagonal(args.R, "--R")
-    dt = None if args.rate is None else 1.0 / args.rate
     if args.rate is not None and not args.rate > 0:
         raise ParameterError(f"--rate must be positive, got {args.rate}")
     if args.rig == "hbridge":
-        from pendulab import hbridge_control
+        from pendulab.hbridge_control import published_weights
 
         mode = "simple" if args.at == "down" else "inverted"
-        design = hbridge_control.design(
-            p, mode, rate_hz=None if dt is None else args.rate, Q=Q, R=R
-        )
-        weights = f"Table {'5.2.2' if mode == 'simple' else '5.2.4'}" if Q is None else "--Q"
+        Q0, R0 = published_weights(mode)
+        weights = f"Table {'5.2.2' if mode == 'simple' else '5.2.4'}"
     else:
-        from pendulab import furuta_control
+        from pendulab.furuta_control import DEFAULT_Q, DEFAULT_R
 
-        kwargs: dict[str, Any] = {"dt": dt, "at": args.at}
-        if Q is not None:
-            kwargs["Q"] = Q
-        if R is not None:
-            kwargs["R"] = R
-        design = furuta_control.design_lqr(p, **kwargs)
-        weights = "eq. 5.14" if Q is None else "--Q"
-    return design, linearize(p, args.at), source, weights
+        Q0, R0 = DEFAULT_Q, DEFAULT_R
+        weights = "eq. 5.14" + ("" if args.at == "up" else " (designed for upright)")
+    model = linearize(p, args.at)
+    n, m = model.B.shape
+    Q = _parse_diagonal(args.Q, "--Q")
+    R = _parse_diagonal(args.R, "--R")
+    if Q is not None and Q.size != n:
+        raise ParameterError(f"--Q needs {n} entries for the {args.rig} rig, got {Q.size}")
+    if R is not None and R.size != m:
+        raise ParameterError(f"--R needs {m} entries for the {args.rig} rig, got {R.size}")
+    if Q is not None or R is not None:
+        weights = "given"
+    Qd = Q0 if Q is None else Q
+    Rd = R0 if R is None else R
+    try:
+        design = lqr(model, Qd, Rd) if args.rate is None else lqrd(model, Qd, Rd, 1.0 / args.rate)
+    except Exception as exc:  # the Riccati solvers raise several types for bad weights
+        raise ParameterError(f"no LQR solution for these weights: {exc}") from None
+    return design, model, source, weights
 
 
 def cmd_lqr(args: argparse.Namespace) -> dict[str, Any]:

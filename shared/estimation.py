@@ -18,7 +18,7 @@ import numpy as np
 from pendulab.emulator import FurutaFrame, HBridgeFrame
 from pendulab.hbridge import cart_from_motor_angles
 from pendulab.laws import wrap_angle
-from pendulab.speed import DEFAULT_ESTIMATOR, SpeedEstimator, make_speed_estimator
+from pendulab.speed import SpeedEstimator, make_speed_estimator
 
 
 @dataclass
@@ -32,7 +32,11 @@ class HBridgeStateEstimator:
     counts_per_rev : tuple of int
         Motor 1, motor 2, pendulum encoders.
     speed_estimator : str
-        Name for :func:`pendulab.speed.make_speed_estimator`.
+        Name for :func:`pendulab.speed.make_speed_estimator`. The default is the
+        thesis's hybrid moving average (sec. 3.4), not the more accurate tracking
+        filter: on the offline profile the tracking filter errs six times less, but in
+        the few-count vibration of a balanced pendulum it over-reports speed by 1.3-1.5x
+        and the inverted closed loop holds 0.8 deg instead of 0.2 deg (thesis set).
     origin : tuple of float
         Absolute carriage position ``(x', y')`` of the zeroed origin (sec. 6.3) [m].
     pendulum_zero_counts : int
@@ -41,7 +45,7 @@ class HBridgeStateEstimator:
 
     r_w1: float
     counts_per_rev: tuple[int, int, int] = (2000, 2000, 2000)
-    speed_estimator: str = DEFAULT_ESTIMATOR
+    speed_estimator: str = "hybrid"
     origin: tuple[float, float] = (0.0, 0.0)
     pendulum_zero_counts: int = 0
     _speeds: list[SpeedEstimator] = field(init=False, repr=False)
@@ -112,13 +116,20 @@ class FurutaStateEstimator:
         Largest believable pendulum angle change in one period [rad]; a reading that
         jumps further is taken to come from the potentiometer's blind zone and replaced
         by the prediction ``beta + beta_dot dt``.
+    reacquire_after : int
+        Consecutive rejections after which the reading is taken again and the pendulum
+        filter restarted there. A blind-zone reading that passes the check can spoil
+        the speed estimate; the prediction then runs away from the pendulum and every
+        true reading after it would be rejected for good.
     """
 
     dt: float
     arm_counts_per_rev: int = 5200
     cutoff: float = 45.0
     max_step: float = 0.5
+    reacquire_after: int = 20
     rejected: int = 0
+    _misses: int = field(init=False, repr=False, default=0)
     _a: float = field(init=False, repr=False)
     _state: np.ndarray | None = field(init=False, repr=False, default=None)
     _filtered: np.ndarray = field(init=False, repr=False)
@@ -131,6 +142,7 @@ class FurutaStateEstimator:
         """Forget the filter memory; the next reading initialises it."""
         self._state = None
         self.rejected = 0
+        self._misses = 0
 
     def update(self, frame: FurutaFrame) -> np.ndarray:
         """Estimated state at the frame's time."""
@@ -144,9 +156,15 @@ class FurutaStateEstimator:
         predicted = prev[1] + prev[3] * self.dt
         # Unwrap the potentiometer's (-pi, pi] reading around the prediction.
         beta = predicted + float(wrap_angle(frame.pendulum_angle - predicted))
-        if abs(beta - predicted) > self.max_step:
+        if abs(beta - predicted) <= self.max_step:
+            self._misses = 0
+        elif self._misses < self.reacquire_after:
             beta = predicted
             self.rejected += 1
+            self._misses += 1
+        else:
+            self._misses = 0
+            self._filtered[1] = beta  # restart the pendulum filter at the reading
         a = self._a
         filtered = a * self._filtered + (1.0 - a) * np.array([alpha, beta])  # eq. 3.22
         speeds = (filtered - self._filtered) / self.dt  # eq. 3.16

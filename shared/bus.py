@@ -1,0 +1,296 @@
+"""Zenoh plumbing shared by every service: configuration, the thread-to-loop bridge,
+publishers that remember their last message, and health accounting.
+
+zenoh-python has no asyncio API: subscriber callbacks run on Zenoh's own threads. An
+:class:`Inbox` hands samples from those threads to the event loop through a bounded
+deque and ``loop.call_soon_threadsafe`` (one wake-up per burst, not per sample); when it
+is full the oldest sample is dropped and counted, because for a control loop the newest
+reading is the one that matters. Services run on anyio's asyncio backend, so the loop
+an Inbox wakes is the one anyio runs.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import logging
+import math
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+import zenoh
+from pendulab import messages
+from pendulab.messages import Health, Message, MessageError
+
+log = logging.getLogger("pendulab.bus")
+
+M = TypeVar("M", bound=Message)
+
+
+@dataclass(frozen=True)
+class ZenohSettings:
+    """Where a process joins the Zenoh network.
+
+    Parameters
+    ----------
+    mode : {"peer", "client", "router"}
+        Zenoh session mode. Services are peers on one machine; with a router (for
+        several machines, or the secure profile) they are clients.
+    listen : tuple of str
+        Endpoints to listen on, e.g. ``("tcp/127.0.0.1:7447",)``.
+    connect : tuple of str
+        Endpoints to connect to.
+    multicast_scouting : bool
+        Zenoh's multicast discovery; off by default so that runs stay on the endpoints
+        they are given and tests do not see each other.
+    """
+
+    mode: str = "peer"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    multicast_scouting: bool = False
+
+    def to_config(self) -> zenoh.Config:
+        """The equivalent ``zenoh.Config``."""
+        import json
+
+        conf = zenoh.Config()
+        conf.insert_json5("mode", json.dumps(self.mode))
+        if self.listen:
+            conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        if self.connect:
+            conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+        return conf
+
+    def as_args(self) -> list[str]:
+        """Command-line arguments that recreate these settings in a child process."""
+        args = ["--zenoh-mode", self.mode]
+        for e in self.listen:
+            args += ["--listen", e]
+        for e in self.connect:
+            args += ["--connect", e]
+        if self.multicast_scouting:
+            args.append("--multicast-scouting")
+        return args
+
+
+@dataclass
+class Counters:
+    """Message accounting for a service's health.
+
+    ``drop(kind, detail)`` counts a rejected message and logs it at most once per kind
+    per second, so a flood of bad input cannot flood the log either.
+    """
+
+    service: str
+    received: int = 0
+    published: int = 0
+    dropped: dict[str, int] = field(default_factory=dict)
+    _last_log: dict[str, float] = field(default_factory=dict)
+
+    def drop(self, kind: str, detail: str = "") -> None:
+        """Count one dropped message of ``kind``."""
+        self.dropped[kind] = self.dropped.get(kind, 0) + 1
+        now = time.monotonic()
+        if now - self._last_log.get(kind, -math.inf) >= 1.0:
+            self._last_log[kind] = now
+            log.warning(
+                "%s dropped a message (%s): %s [%d so far]",
+                self.service,
+                kind,
+                detail,
+                self.dropped[kind],
+            )
+
+
+class Inbox:
+    """Bounded hand-over of ``(key, payload, arrival_time)`` from Zenoh threads to the loop.
+
+    Parameters
+    ----------
+    capacity : int
+        Samples held; beyond it the oldest is dropped and counted as "overflow".
+    counters : Counters, optional
+        Where overflow is counted.
+    """
+
+    def __init__(self, capacity: int = 64, counters: Counters | None = None) -> None:
+        self._items: collections.deque[tuple[str, bytes, float]] = collections.deque()
+        self._capacity = capacity
+        self._counters = counters
+        self._loop = asyncio.get_running_loop()
+        self._event = asyncio.Event()
+        self._wake_pending = False
+        self.overflow = 0
+
+    def push(self, key: str, payload: bytes) -> None:
+        """Called on a Zenoh thread: queue the sample and wake the loop once per burst."""
+        self._items.append((key, payload, time.monotonic()))
+        if len(self._items) > self._capacity:
+            self._items.popleft()
+            self.overflow += 1
+            if self._counters is not None:
+                self._loop.call_soon_threadsafe(self._counters.drop, "overflow", "inbox full")
+        if not self._wake_pending:
+            self._wake_pending = True
+            # RuntimeError: the loop has closed, the service is shutting down.
+            with contextlib.suppress(RuntimeError):
+                self._loop.call_soon_threadsafe(self._wake)
+
+    def _wake(self) -> None:
+        self._wake_pending = False
+        self._event.set()
+
+    def callback(self, sample: zenoh.Sample) -> None:
+        """A Zenoh subscriber callback that pushes into this inbox."""
+        self.push(str(sample.key_expr), sample.payload.to_bytes())
+
+    async def get(self) -> tuple[str, bytes, float]:
+        """Wait for and return the oldest queued sample."""
+        while not self._items:
+            self._event.clear()
+            if self._items:
+                break
+            await self._event.wait()
+        return self._items.popleft()
+
+    def get_nowait(self) -> tuple[str, bytes, float] | None:
+        """The oldest queued sample, or ``None``."""
+        return self._items.popleft() if self._items else None
+
+    def drain(self) -> list[tuple[str, bytes, float]]:
+        """Every queued sample, oldest first."""
+        out = []
+        while self._items:
+            out.append(self._items.popleft())
+        return out
+
+
+class Publisher:
+    """Publishes one message type on one key, numbering messages and keeping the last.
+
+    A queryable on the same key answers with the last message, so a client's
+    ``session.get(key)`` gets what a subscriber would have seen most recently.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key: str,
+        *,
+        src: str,
+        counters: Counters | None = None,
+        queryable: bool = True,
+        express: bool = True,
+    ) -> None:
+        self.key = key
+        self._src = src
+        self._counters = counters
+        self._pub = session.declare_publisher(
+            key,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            priority=zenoh.Priority.REAL_TIME,
+            express=express,
+        )
+        self.seq = 0
+        self.last: bytes | None = None
+        self._queryable = session.declare_queryable(key, self._answer) if queryable else None
+
+    def _answer(self, query: zenoh.Query) -> None:
+        last = self.last
+        if last is not None:
+            query.reply(self.key, last)
+
+    def put(self, body: Message, *, sim_t: float | None = None) -> bytes:
+        """Encode and publish ``body``; return the payload."""
+        payload = messages.encode(body, seq=self.seq, src=self._src, sim_t=sim_t)
+        self.seq += 1
+        self.last = payload
+        self._pub.put(payload)
+        if self._counters is not None:
+            self._counters.published += 1
+        return payload
+
+    def undeclare(self) -> None:
+        """Withdraw the publisher and its queryable."""
+        if self._queryable is not None:
+            self._queryable.undeclare()
+        self._pub.undeclare()
+
+
+def decode_counted(
+    payload: bytes, expected: type[M], counters: Counters, freshness: messages.Freshness | None
+) -> tuple[messages.Header, M] | None:
+    """Decode and check a payload; on any problem count it as dropped and return ``None``."""
+    counters.received += 1
+    try:
+        header, body = messages.decode(payload, expected)
+        if freshness is not None:
+            freshness.check(header)
+    except MessageError as exc:
+        counters.drop(exc.kind, exc.detail)
+        return None
+    return header, body
+
+
+def health_message(
+    counters: Counters,
+    *,
+    started: float,
+    tick_rate: float,
+    state: str = "running",
+    info: dict[str, float] | None = None,
+) -> Health:
+    """A :class:`~pendulab.messages.Health` snapshot of a service."""
+    return Health(
+        service=counters.service,
+        state=state,
+        uptime=max(0.0, time.monotonic() - started),
+        tick_rate=max(0.0, tick_rate),
+        received=counters.received,
+        published=counters.published,
+        dropped=dict(counters.dropped),
+        info=dict(info or {}),
+    )
+
+
+def query_latest(
+    session: zenoh.Session, selector: str, *, timeout: float = 2.0
+) -> list[tuple[str, bytes]]:
+    """``session.get`` returning ``(key, payload)`` of every successful reply."""
+    out = []
+    for reply in session.get(selector, timeout=timeout):
+        if reply.ok is not None:
+            out.append((str(reply.ok.key_expr), reply.ok.payload.to_bytes()))
+    return out
+
+
+def wait_for(predicate: Callable[[], bool], *, timeout: float, interval: float = 0.02) -> bool:
+    """Poll ``predicate`` until it is true or ``timeout`` passes (for set-up, not ticks)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(interval)
+    return predicate()
+
+
+def alive_services(session: zenoh.Session, selector: str, *, timeout: float = 1.0) -> set[str]:
+    """Names of the services whose liveliness tokens match ``selector``."""
+    names = set()
+    for reply in session.liveliness().get(selector, timeout=timeout):
+        if reply.ok is not None:
+            names.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
+    return names
+
+
+def close_quietly(things: Iterable[Any]) -> None:
+    """Undeclare Zenoh entities, ignoring those already gone."""
+    for thing in things:
+        # Shutting down: an entity that is already gone needs nothing more.
+        with contextlib.suppress(Exception):
+            thing.undeclare()
