@@ -346,3 +346,100 @@ class FurutaEmulator:
         """Apply a generalised impulse ``(L_alpha, L_beta)`` [N m s] at once (``H^-1 L``)."""
         H = furuta_mass_matrix(self.params, float(self.state[1]))
         self.state[2:] += np.linalg.solve(H, np.asarray(impulse, dtype=float))
+
+
+@dataclass(frozen=True)
+class HBridgeGeometry:
+    """The emulated H-bridge rig's mechanical envelope (seed 000 sec. 2.3, 6.3-6.4).
+
+    The thesis gives the pulley spans (Table 4.6.1) but not the carriage travel; the
+    defaults are a plausible 0.50 m x 0.40 m inside the 0.67 m x 0.60 m frame.
+
+    Parameters
+    ----------
+    travel_x, travel_y : float
+        Distance between the two limit switches of each axis [m]; the switches sit at
+        ``+/- travel / 2`` about the travel centre.
+    overtravel : float
+        How far past a switch the carriage meets the frame (the hard limit) [m].
+    switch_delay : float
+        Detection delay of the switches [s] (sec. 6.5: "a small delay in detection").
+    pendulum_stops : tuple of float
+        The pendulum's mechanical stops [rad]: -45 and +225 degrees (sec. 6.3).
+    stop_restitution : float
+        Fraction of speed kept on bouncing off a stop.
+    """
+
+    travel_x: float = 0.50
+    travel_y: float = 0.40
+    overtravel: float = 0.003
+    switch_delay: float = 1e-3
+    pendulum_stops: tuple[float, float] = (math.radians(-45.0), math.radians(225.0))
+    stop_restitution: float = 0.3
+
+
+@dataclass
+class HBridgeRig:
+    """The emulated H-bridge rig: plant and encoders plus walls, switches and stops.
+
+    Positions in ``emulator.state`` are in the rig frame (origin at the travel centre).
+    The encoders read zero at power-up, wherever the carriage and pendulum were, as
+    incremental encoders do; finding the frame again is the supervisor's zeroing.
+
+    Parameters
+    ----------
+    emulator : HBridgeEmulator
+    geometry : HBridgeGeometry
+    """
+
+    emulator: HBridgeEmulator
+    geometry: HBridgeGeometry = field(default_factory=HBridgeGeometry)
+    hard_limit_hits: int = 0
+    _switch_history: list[tuple[float, float]] = field(default_factory=list, repr=False)
+
+    def __post_init__(self) -> None:
+        z = self.emulator.state
+        th1, th2 = hbridge.motor_angles_from_cart(z[3], z[4], self.emulator.params.r_w1)
+        self.emulator.angle_offsets = -np.array([th1, th2, z[5]])
+
+    @property
+    def params(self) -> HBridgeParams:
+        """The plant's parameters."""
+        return self.emulator.params
+
+    def _switch_banks(self) -> tuple[float, float]:
+        g = self.geometry
+        x, y = self.emulator.state[3], self.emulator.state[4]
+        low = x <= -0.5 * g.travel_x or y <= -0.5 * g.travel_y  # X_min, Y_min circuit
+        high = x >= 0.5 * g.travel_x or y >= 0.5 * g.travel_y  # X_max, Y_max circuit
+        return float(low), float(high)
+
+    def _enforce_walls(self) -> None:
+        g, z = self.geometry, self.emulator.state
+        for pos, vel, travel in ((3, 0, g.travel_x), (4, 1, g.travel_y)):
+            wall = 0.5 * travel + g.overtravel
+            if abs(z[pos]) > wall:
+                z[pos] = math.copysign(wall, z[pos])
+                if z[vel] * z[pos] > 0:  # moving further out: the frame stops it dead
+                    z[vel] = 0.0
+                self.hard_limit_hits += 1
+        lo, hi = g.pendulum_stops
+        if z[5] < lo or z[5] > hi:
+            z[5] = lo if z[5] < lo else hi
+            z[2] = -g.stop_restitution * z[2]
+
+    def step(
+        self, command: np.ndarray | tuple[float, float]
+    ) -> tuple[HBridgeFrame, tuple[float, float]]:
+        """One control period: the frame and the (delayed) limit-switch banks."""
+        frame = self.emulator.step(command)
+        self._enforce_walls()
+        delay_ticks = round(self.geometry.switch_delay / self.emulator.control_period)
+        self._switch_history.append(self._switch_banks())
+        if len(self._switch_history) > delay_ticks + 1:
+            del self._switch_history[0]
+        return frame, self._switch_history[0]
+
+    def apply_impulse(self, impulse: np.ndarray) -> None:
+        """See :meth:`HBridgeEmulator.apply_impulse`."""
+        self.emulator.apply_impulse(impulse)

@@ -39,15 +39,15 @@ class HBridgeStateEstimator:
         and the inverted closed loop holds 0.8 deg instead of 0.2 deg (thesis set).
     origin : tuple of float
         Absolute carriage position ``(x', y')`` of the zeroed origin (sec. 6.3) [m].
-    pendulum_zero_counts : int
-        Pendulum counter reading at the hanging position (pendulum zeroing, sec. 6.3).
+    pendulum_zero : float
+        Pendulum encoder angle at the hanging position [rad] (pendulum zeroing, sec. 6.3).
     """
 
     r_w1: float
     counts_per_rev: tuple[int, int, int] = (2000, 2000, 2000)
     speed_estimator: str = "hybrid"
     origin: tuple[float, float] = (0.0, 0.0)
-    pendulum_zero_counts: int = 0
+    pendulum_zero: float = 0.0
     _speeds: list[SpeedEstimator] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -59,22 +59,34 @@ class HBridgeStateEstimator:
         for s in self._speeds:
             s.reset()
 
-    def motor_angles_and_speeds(self, frame: HBridgeFrame) -> tuple[np.ndarray, np.ndarray]:
-        """Shaft angles [rad] at the last sample and speeds [rad/s] of the three encoders."""
-        last = frame.counts[:, -1].astype(float)
-        last[2] -= self.pendulum_zero_counts
-        angles = last * self._scale
-        speeds = np.array([s.update(frame.t, frame.counts[k]) for k, s in enumerate(self._speeds)])
-        return angles, speeds
+    def raw(self, frame: HBridgeFrame) -> np.ndarray:
+        """Shaft angles [rad] at the last sample and speeds [rad/s] of the three encoders.
+
+        Returns ``(theta_1, theta_2, theta_p, omega_1, omega_2, omega_p)`` as counted,
+        before any zeroing: what the supervisor's zeroing and soft limits work from.
+        """
+        angles = frame.counts[:, -1] * self._scale
+        speeds = [s.update(frame.t, frame.counts[k]) for k, s in enumerate(self._speeds)]
+        return np.concatenate([angles, speeds])
+
+    def state_from_raw(self, raw: np.ndarray) -> np.ndarray:
+        """``z`` in the zeroed frame from :meth:`raw`'s output (eq. 6.2)."""
+        x_abs, y_abs = cart_from_motor_angles(raw[0], raw[1], self.r_w1)
+        xd, yd = cart_from_motor_angles(raw[3], raw[4], self.r_w1)
+        return np.array(
+            [
+                xd,
+                yd,
+                raw[5],
+                x_abs - self.origin[0],
+                y_abs - self.origin[1],
+                raw[2] - self.pendulum_zero,
+            ]
+        )
 
     def update(self, frame: HBridgeFrame) -> np.ndarray:
         """Estimated state at the end of the frame."""
-        angles, speeds = self.motor_angles_and_speeds(frame)
-        x_abs, y_abs = cart_from_motor_angles(angles[0], angles[1], self.r_w1)  # eq. 6.2
-        xd, yd = cart_from_motor_angles(speeds[0], speeds[1], self.r_w1)
-        return np.array(
-            [xd, yd, speeds[2], x_abs - self.origin[0], y_abs - self.origin[1], angles[2]]
-        )
+        return self.state_from_raw(self.raw(frame))
 
 
 def low_pass_coefficient(cutoff: float, dt: float) -> float:

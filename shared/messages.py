@@ -51,8 +51,9 @@ def _float(
     return field(metadata=meta)
 
 
-def _int(lo: int = 0, hi: int = 2**63 - 1) -> Any:
-    return field(metadata={"rule": "int", "lo": lo, "hi": hi})
+def _int(lo: int = 0, hi: int = 2**63 - 1, default: int | None = None) -> Any:
+    meta = {"rule": "int", "lo": lo, "hi": hi}
+    return field(metadata=meta) if default is None else field(default=default, metadata=meta)
 
 
 def _bool(default: bool | None = None) -> Any:
@@ -227,8 +228,9 @@ class Sensors(Message):
     analog: tuple[float, ...] = _floats(0, 4)
     switches: tuple[float, ...] = _floats(0, 4, 0.0, 1.0)
     applied: tuple[float, ...] = _floats(0, 2, -_MAX_COMMAND, _MAX_COMMAND)
-    applied_seq: int = _int(-1)
+    applied_seq: int = _int(-1, default=-1)
     watchdog_tripped: bool = _bool(False)
+    epoch: int = _int(0, 2**32, default=0)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -240,7 +242,9 @@ class State(Message):
     tick: int = _int()
     x: tuple[float, ...] = _floats(2, 8, -1e6, 1e6)
     motors: tuple[float, ...] = _floats(0, 6, -1e9, 1e9)
+    switches: tuple[float, ...] = _floats(0, 4, 0.0, 1.0)
     zeroed: bool = _bool(False)
+    epoch: int = _int(0, 2**32, default=0)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -282,6 +286,11 @@ class Status(Message):
     soft_limits: tuple[str, ...] = _strs(("+x", "-x", "+y", "-y"), 4)
     allowed_modes: tuple[str, ...] = _strs(MODES, 8)
     setpoint: tuple[float, ...] = _floats(0, 2, -10.0, 10.0)
+    origin: tuple[float, ...] = _floats(0, 2, -100.0, 100.0)
+    pendulum_zero: float = _float(-1e4, 1e4, optional=True, default=0.0)
+    warning: str = _str(max_len=200, default="")
+    last_mode: str = _str(MODES, default="idle")
+    tick: int = _int(-1, default=-1)
 
 
 @dataclass(frozen=True, kw_only=True)

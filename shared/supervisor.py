@@ -1,0 +1,714 @@
+"""The supervisor's rules: modes, zeroing, soft limits and watchdogs (seed 000 ch. 6).
+
+Everything here is a plain class driven by explicit inputs and an explicit ``now``;
+``services/supervisor.py`` wires it to Zenoh. The supervisor is the only source of
+actuator commands (seed 000 sec. 6.1: "both the limits and saturation block and the
+zeroing block can send voltage to the motors", and the limits block overrides always).
+
+Safety rules, in the order they apply to every command:
+
+1. Not armed (a latched fault or e-stop) or in ``idle``: zero.
+2. A moving mode needs a fresh state and, except for zeroing, a fresh request from the
+   controller made for this tick and this mode; a missing one is a latched fault.
+3. After zeroing, the soft-limit envelope (5 % of each axis length inside the limit
+   switches, sec. 6.4) removes any part of the command that would move the carriage
+   further out, and passes the rest (Tables 6.4.1-6.4.2), always.
+4. Final clamp to the supply voltage (24.4 V) or the PWM saturation (6900 counts).
+
+A fault latches: nothing moves until an explicit re-arm, which returns to ``idle``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from pendulab import hbridge
+from pendulab.hbridge import HBridgeParams
+from pendulab.linearize import linearize
+from pendulab.messages import MODES, Request, State, Status
+
+RPM = 2.0 * math.pi / 60.0
+#: Above this zeroing speed the axis lengths lose accuracy (seed 000 sec. 6.5).
+ZEROING_WARN_RPM = 150.0
+
+HBRIDGE_MODES = ("idle", "zeroing", "simple", "inverted", "servo")
+FURUTA_MODES = ("idle", "zeroing", "inverted", "swingup")
+
+
+# ---------------------------------------------------------------------------- soft limits
+
+
+def cart_velocity_gain(params: HBridgeParams) -> np.ndarray:
+    """Steady-state carriage velocity per motor voltage, ``(x_dot, y_dot) = G (v1, v2)``.
+
+    From the linear model's carriage rows (eq. 4.33, 4.35) with the pendulum at rest:
+    ``0 = G*_cc v_cart + V_c v``. With equal motors its sign pattern is Table 6.4.1;
+    with the rig's unequal ones (motor 2 has six times motor 1's ``k_t / R``) it says
+    which way a voltage pair really pushes, which the table's motor-direction logic
+    cannot.
+    """
+    model = linearize(params, "down")
+    damping = model.A[:2, :2]
+    inputs = model.B[:2, :]
+    return -np.linalg.solve(damping, inputs)
+
+
+def table_6_4_1_direction(v1: float, v2: float) -> tuple[int, int]:
+    """Carriage displacement signs of Table 6.4.1 for motor rotation signs (equal motors).
+
+    Positive voltage is the table's "clockwise". Derived from eq. 6.2:
+    ``x ~ theta_2 - theta_1``, ``y ~ -(theta_1 + theta_2)``.
+    """
+    s1, s2 = int(np.sign(v1)), int(np.sign(v2))
+    return int(np.sign(s2 - s1)), int(np.sign(-(s1 + s2)))
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """Hard and soft limits in the zeroed frame [m]."""
+
+    half_x: float
+    half_y: float
+    margin_x: float
+    margin_y: float
+
+    @classmethod
+    def from_axis_lengths(cls, lengths: tuple[float, float], margin: float) -> Envelope:
+        """Limits at ``+/- L / 2``; the soft envelope ``margin L`` inside (sec. 6.4)."""
+        return cls(0.5 * lengths[0], 0.5 * lengths[1], margin * lengths[0], margin * lengths[1])
+
+    @property
+    def soft_x(self) -> float:
+        """Soft limit on X, ``+/-`` [m]."""
+        return self.half_x - self.margin_x
+
+    @property
+    def soft_y(self) -> float:
+        """Soft limit on Y, ``+/-`` [m]."""
+        return self.half_y - self.margin_y
+
+
+@dataclass
+class SoftLimits:
+    """Directional saturation inside the soft envelope (seed 000 sec. 6.4).
+
+    A limit is active when the carriage's position, or where it would coast to at its
+    present speed (``lookahead`` seconds of travel), is past the soft limit. For each
+    active limit the component of the command that would push the carriage further
+    out, measured with :func:`cart_velocity_gain`, is removed; commands that move back
+    in pass unchanged.
+
+    Parameters
+    ----------
+    gain : numpy.ndarray, shape (2, 2)
+        Voltage to steady-state carriage velocity.
+    envelope : Envelope
+    lookahead : float
+        Coasting time used to anticipate the limit [s]; the carriage's slowest free
+        mode is about 10 ms (eq. 4.33's back-EMF damping), so 20 ms covers a coast.
+    """
+
+    gain: np.ndarray
+    envelope: Envelope
+    lookahead: float = 0.02
+
+    def active(self, x: float, y: float, xd: float, yd: float) -> tuple[str, ...]:
+        """The limits in force, as ``"+x"``, ``"-x"``, ``"+y"``, ``"-y"``."""
+        e = self.envelope
+        out = []
+        for name, pos, vel, soft in (("x", x, xd, e.soft_x), ("y", y, yd, e.soft_y)):
+            ahead = pos + vel * self.lookahead
+            if pos >= soft or ahead >= soft:
+                out.append("+" + name)
+            if pos <= -soft or ahead <= -soft:
+                out.append("-" + name)
+        return tuple(out)
+
+    def apply(
+        self, v: np.ndarray, x: float, y: float, xd: float, yd: float
+    ) -> tuple[np.ndarray, tuple[str, ...]]:
+        """The command with every outward component removed, and the active limits."""
+        active = self.active(x, y, xd, yd)
+        v = np.asarray(v, dtype=float).copy()
+        for _ in range(3):  # two constraints in a corner: project until both hold
+            changed = False
+            for limit in active:
+                row = self.gain[0 if limit[1] == "x" else 1]
+                sign = 1.0 if limit[0] == "+" else -1.0
+                push = sign * float(row @ v)
+                if push > 0.0:
+                    v -= sign * push / float(row @ row) * row
+                    changed = True
+            if not changed:
+                break
+        if len(active) >= 2 and any(
+            (1.0 if lim[0] == "+" else -1.0) * float(self.gain[0 if lim[1] == "x" else 1] @ v)
+            > 1e-9
+            for lim in active
+        ):
+            v[:] = 0.0  # opposing corner constraints with no common direction: stop
+        return v, active
+
+
+# ---------------------------------------------------------------------------- zeroing
+
+
+@dataclass(frozen=True)
+class CartMeasurement:
+    """What zeroing needs each tick: absolute carriage position, motor speeds, switches."""
+
+    t: float
+    x: float
+    y: float
+    omega1: float
+    omega2: float
+    low_switch: bool
+    high_switch: bool
+    pendulum_angle: float
+    pendulum_speed: float
+
+
+@dataclass(frozen=True)
+class ZeroingResult:
+    """What zeroing finds: the frame's origin, the axis lengths and the pendulum zero."""
+
+    origin: tuple[float, float]
+    axis_lengths: tuple[float, float]
+    pendulum_zero: float
+
+
+_CART_PHASES = ("y_min", "y_max", "y_centre", "x_min", "x_max", "x_centre", "pendulum")
+
+
+@dataclass
+class CartZeroing:
+    """The zeroing and centring procedure of seed 000 sec. 6.3, one tick at a time.
+
+    -Y to Y_min, +Y to Y_max, centre Y; the same for X (the thesis's list repeats Y, but
+    fig. 6.3.1 shows both axes); then the pendulum: the hanging rest is marked once the
+    pendulum has been still for two seconds (sec. 6.3's "after two seconds mark the
+    angle"; gravity fixes the hanging position, so the carriage-mounted encoder needs no
+    operator to turn it onto its stops). The carriage moves on one axis at the
+    operator's zeroing speed (motor rpm: on one axis both motors turn at that speed,
+    so the carriage moves at ``r_w1 * omega``) while the other axis is held, which
+    removes the lateral drift of fig. 6.3.1.
+
+    Motor voltages come from eq. 4.42's speed constant (``V = k_e Omega``) plus a
+    proportional speed correction; wheel speeds from eq. 4.6.
+
+    Parameters
+    ----------
+    params : HBridgeParams
+    speed_rpm : float
+        Zeroing speed of the motors.
+    voltage_limit : float
+    """
+
+    params: HBridgeParams
+    speed_rpm: float
+    voltage_limit: float = 24.4
+    speed_gain: float = 0.05  # V per rad/s of motor speed error
+    hold_gain: float = 8.0  # 1/s: cross-axis position hold
+    centre_gain: float = 4.0  # 1/s: centring approach
+    centre_tolerance: float = 5e-4  # m
+    still_time: float = 2.0  # s
+    timeout: float = 120.0  # s for the whole procedure
+    phase: str = "y_min"
+    failed: str = ""
+    result: ZeroingResult | None = None
+    _t0: float | None = None
+    _found: dict[str, float] = field(default_factory=dict)
+    _hold: tuple[float, float] | None = None
+    _settled_since: float | None = None
+    _pendulum: deque[tuple[float, float, float]] = field(default_factory=deque)
+
+    @property
+    def progress(self) -> float:
+        """Fraction of the procedure done."""
+        if self.result is not None:
+            return 1.0
+        return _CART_PHASES.index(self.phase) / len(_CART_PHASES)
+
+    @property
+    def done(self) -> bool:
+        """Finished, successfully or not."""
+        return self.result is not None or bool(self.failed)
+
+    def _motor_voltages(self, xd: float, yd: float, m: CartMeasurement) -> np.ndarray:
+        p = self.params
+        w1, w2 = hbridge.motor_angles_from_cart(xd, yd, p.r_w1)  # eq. 4.6 (linear map)
+        v = np.array(
+            [
+                p.k_e1 * w1 + self.speed_gain * (w1 - m.omega1),
+                p.k_e2 * w2 + self.speed_gain * (w2 - m.omega2),
+            ]
+        )
+        return np.clip(v, -self.voltage_limit, self.voltage_limit)
+
+    def step(self, m: CartMeasurement) -> np.ndarray:
+        """Motor voltages for this tick."""
+        if self.done:
+            return np.zeros(2)
+        if self._t0 is None:
+            self._t0 = m.t
+            self._hold = (m.x, m.y)
+        if m.t - self._t0 > self.timeout:
+            self.failed = f"zeroing timed out in phase {self.phase}"
+            return np.zeros(2)
+        speed = self.speed_rpm * RPM * self.params.r_w1  # carriage speed on one axis
+        hx, hy = self._hold  # type: ignore[misc]
+        phase = self.phase
+        if phase in ("y_min", "y_max"):
+            if (phase == "y_min" and m.low_switch) or (phase == "y_max" and m.high_switch):
+                self._found[phase] = m.y
+                self.phase = "y_max" if phase == "y_min" else "y_centre"
+                return np.zeros(2)
+            yd = -speed if phase == "y_min" else speed
+            return self._motor_voltages(-self.hold_gain * (m.x - hx), yd, m)
+        if phase in ("x_min", "x_max"):
+            if (phase == "x_min" and m.low_switch) or (phase == "x_max" and m.high_switch):
+                self._found[phase] = m.x
+                self.phase = "x_max" if phase == "x_min" else "x_centre"
+                return np.zeros(2)
+            xd = -speed if phase == "x_min" else speed
+            return self._motor_voltages(xd, -self.hold_gain * (m.y - hy), m)
+        if phase in ("y_centre", "x_centre"):
+            cy = 0.5 * (self._found["y_min"] + self._found["y_max"])
+            cx = 0.5 * (self._found["x_min"] + self._found["x_max"]) if phase == "x_centre" else hx
+            ex, ey = m.x - cx, m.y - cy
+            xd = float(np.clip(-self.centre_gain * ex, -speed, speed))
+            yd = float(np.clip(-self.centre_gain * ey, -speed, speed))
+            if (
+                max(abs(ex), abs(ey)) < self.centre_tolerance
+                and abs(m.omega1) + abs(m.omega2) < 0.5
+            ):
+                if phase == "y_centre":
+                    self._hold = (hx, cy)
+                    self.phase = "x_min"
+                else:
+                    self._hold = (cx, cy)
+                    self.phase = "pendulum"
+                return np.zeros(2)
+            return self._motor_voltages(xd, yd, m)
+        # Pendulum: hold the carriage at the centre and wait for the pendulum to rest.
+        return self._pendulum_phase(m, hx, hy)
+
+    def _pendulum_phase(self, m: CartMeasurement, hx: float, hy: float) -> np.ndarray:
+        window = self._pendulum
+        window.append((m.t, m.pendulum_angle, m.pendulum_speed))
+        while window and m.t - window[0][0] > self.still_time:
+            window.popleft()
+        angles = np.array([a for _, a, _ in window])
+        speeds = np.array([s for _, _, s in window])
+        spanned = window and m.t - window[0][0] >= self.still_time - 1e-9
+        if spanned and np.ptp(angles) < math.radians(0.5) and np.max(np.abs(speeds)) < 0.05:
+            self.result = ZeroingResult(
+                origin=(hx, hy),
+                axis_lengths=(
+                    self._found["x_max"] - self._found["x_min"],
+                    self._found["y_max"] - self._found["y_min"],
+                ),
+                pendulum_zero=float(np.mean(angles)),
+            )
+            return np.zeros(2)
+        return self._motor_voltages(-self.hold_gain * (m.x - hx), -self.hold_gain * (m.y - hy), m)
+
+
+# ---------------------------------------------------------------------------- supervisor
+
+
+@dataclass(frozen=True)
+class SafetySettings:
+    """Limits and timeouts of the supervisor.
+
+    Parameters
+    ----------
+    rig : {"hbridge", "furuta"}
+    command_limit : float
+        Final clamp: supply voltage (24.4 V, Table 4.6.1) or PWM saturation (6900).
+    soft_margin : float
+        Soft-limit margin as a fraction of each axis length (sec. 6.4: 5 %).
+    state_timeout, request_timeout : float
+        Watchdogs on state freshness and on the controller's request [s].
+    balance_window : float
+        In ``inverted`` the pendulum must stay within this of upright [rad]; beyond it
+        the balance has failed and the rig is stopped (fault) before it thrashes on a
+        stop.
+    catch_window : float
+        ``inverted`` is refused unless the pendulum is within this of upright [rad].
+    """
+
+    rig: str
+    command_limit: float
+    soft_margin: float = 0.05
+    state_timeout: float = 0.005
+    request_timeout: float = 0.003
+    balance_window: float = math.radians(30.0)
+    catch_window: float = math.radians(10.0)
+
+
+@dataclass
+class Supervisor:
+    """Mode state machine and the rules that make every actuator command.
+
+    Inputs arrive through ``on_state``, ``on_request`` and the ``operator_*`` methods;
+    :meth:`command` returns the command for the latest state's tick. ``persistent()`` /
+    ``restore()`` carry zeroing results and the mode across a restart: a restarted
+    supervisor comes back latched (it cannot know what happened meanwhile), remembers
+    the mode it was in, and moves nothing until re-armed.
+    """
+
+    settings: SafetySettings
+    params: Any
+    zeroing_speed_rpm: float = 100.0
+    mode: str = "idle"
+    armed: bool = True
+    fault: str = ""
+    refusal: str = ""
+    last_mode: str = "idle"
+    zeroing: ZeroingResult | None = None
+    setpoint: tuple[float, float] = (0.0, 0.0)
+    soft_active: tuple[str, ...] = ()
+    state: State | None = None
+    state_time: float = -math.inf
+    request: Request | None = None
+    tick: int = -1
+    epoch: int | None = None
+    changes: int = 0
+    _procedure: CartZeroing | None = None
+    _limits: SoftLimits | None = None
+    _gain: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.settings.rig == "hbridge":
+            self._gain = cart_velocity_gain(self.params)
+
+    # -- modes -------------------------------------------------------------------------
+
+    @property
+    def modes(self) -> tuple[str, ...]:
+        """The modes of this rig."""
+        return HBRIDGE_MODES if self.settings.rig == "hbridge" else FURUTA_MODES
+
+    @property
+    def zeroed(self) -> bool:
+        """Zeroing has completed (and the encoders have not restarted since)."""
+        return self.zeroing is not None
+
+    def _pendulum_from_upright(self) -> float | None:
+        if self.state is None:
+            return None
+        angle = self.state.x[5] if self.settings.rig == "hbridge" else self.state.x[1]
+        return abs(math.remainder(angle - math.pi, 2.0 * math.pi))
+
+    def why_not(self, mode: str) -> str:
+        """Empty if ``mode`` may be entered now, else the reason in words."""
+        if mode not in self.modes:
+            return f"{mode} is not a mode of the {self.settings.rig} rig"
+        if not self.armed:
+            return f"fault latched ({self.fault}): re-arm first"
+        if mode == "idle":
+            return ""
+        if self.state is None:
+            return "no state from the estimator yet"
+        if mode == "zeroing":
+            return ""
+        if not self.zeroed:
+            return f"{mode} needs zeroing first"
+        if mode == "inverted":
+            off = self._pendulum_from_upright()
+            if off is not None and off > self.settings.catch_window:
+                return (
+                    f"pendulum is {math.degrees(off):.0f} deg from upright; inverted "
+                    f"needs it within {math.degrees(self.settings.catch_window):.0f} deg"
+                )
+        return ""
+
+    def allowed_modes(self) -> tuple[str, ...]:
+        """Modes that may be entered now."""
+        return tuple(m for m in self.modes if not self.why_not(m))
+
+    def request_mode(self, mode: str) -> bool:
+        """Operator asks for ``mode``; refused with a visible reason if not allowed."""
+        reason = self.why_not(mode) if mode in MODES else f"unknown mode {mode!r}"
+        if reason:
+            self.refusal = f"{mode} refused: {reason}"
+            self.changes += 1
+            return False
+        self.refusal = ""
+        self._enter(mode)
+        return True
+
+    def _enter(self, mode: str) -> None:
+        self.mode = mode
+        if mode != "idle":
+            self.last_mode = mode
+        self._procedure = None
+        if mode == "zeroing" and self.settings.rig == "hbridge":
+            self.zeroing = None
+            self._limits = None
+            self._procedure = CartZeroing(
+                self.params, self.zeroing_speed_rpm, self.settings.command_limit
+            )
+        elif mode == "zeroing":  # Furuta: the pot is absolute; the arm zeroes where it is
+            assert self.state is not None
+            self.zeroing = ZeroingResult((float(self.state.x[0]), 0.0), (), 0.0)
+            self.mode = "idle"
+        self.changes += 1
+
+    def trip(self, reason: str) -> None:
+        """Latch a fault: zero output until re-armed."""
+        if self.armed or not self.fault:
+            self.fault = reason
+        self.armed = False
+        if self.mode != "fault":
+            self.last_mode = self.mode if self.mode != "idle" else self.last_mode
+        self.mode = "fault"
+        self._procedure = None
+        self.changes += 1
+
+    def estop(self, reason: str = "operator e-stop") -> None:
+        """Emergency stop (a fault with the given reason)."""
+        self.trip(f"e-stop: {reason}")
+
+    def rearm(self) -> None:
+        """Clear a latched fault; the rig stays idle until a mode is chosen."""
+        self.armed = True
+        self.fault = ""
+        self.refusal = ""
+        self.mode = "idle"
+        self.changes += 1
+
+    def set_zeroing_speed(self, rpm: float) -> None:
+        """Operator's zeroing speed [rpm] (applies to the next zeroing)."""
+        self.zeroing_speed_rpm = float(rpm)
+        self.changes += 1
+
+    def set_setpoint(self, x: float, y: float) -> bool:
+        """Servo set-point in the zeroed frame; refused outside the soft envelope."""
+        if self._limits is not None:
+            e = self._limits.envelope
+            if abs(x) > e.soft_x or abs(y) > e.soft_y:
+                self.refusal = (
+                    f"set-point ({x:.3f}, {y:.3f}) m is outside the soft envelope "
+                    f"(+/-{e.soft_x:.3f}, +/-{e.soft_y:.3f}) m"
+                )
+                self.changes += 1
+                return False
+        self.setpoint = (float(x), float(y))
+        self.refusal = ""
+        self.changes += 1
+        return True
+
+    # -- inputs ------------------------------------------------------------------------
+
+    def on_state(self, state: State, now: float) -> None:
+        """Take the estimator's state for a new tick."""
+        if self.epoch is not None and state.epoch != self.epoch and self.zeroed:
+            # The encoder counters restarted: positions no longer mean what zeroing found.
+            self.zeroing = None
+            self._limits = None
+            self.trip("acquisition restarted: encoder counts lost, zero again")
+        self.epoch = state.epoch
+        self.state = state
+        self.state_time = now
+        self.tick = state.tick
+
+    def on_request(self, request: Request) -> None:
+        """Take the controller's request (used only if it is for the latest tick)."""
+        self.request = request
+
+    # -- outputs -----------------------------------------------------------------------
+
+    @property
+    def needs_request(self) -> bool:
+        """The present mode's command comes from the controller."""
+        return self.armed and self.mode not in ("idle", "zeroing", "fault")
+
+    def has_request(self) -> bool:
+        """The controller's request for the latest tick, in the present mode, is here."""
+        r = self.request
+        return r is not None and r.tick == self.tick and r.mode == self.mode
+
+    def check_timeouts(self, now: float) -> None:
+        """Trip on a stale state while moving (call it periodically)."""
+        moving = self.armed and self.mode not in ("idle", "fault")
+        if moving and now - self.state_time > self.settings.state_timeout:
+            self.trip(
+                f"state stale for {1e3 * (now - self.state_time):.1f} ms (estimator or "
+                "acquisition silent)"
+            )
+
+    def command(self, now: float) -> tuple[np.ndarray, str]:
+        """The actuator command for the latest tick and why it is what it is.
+
+        Call once per state, after the request for that tick arrived or its wait
+        (``request_timeout``) ran out.
+        """
+        n = 2 if self.settings.rig == "hbridge" else 1
+        zero = np.zeros(n)
+        self.check_timeouts(now)
+        if not self.armed:
+            return zero, f"fault: {self.fault}"
+        if self.state is None or self.mode == "idle":
+            return zero, "idle"
+        self._check_state_faults()
+        if not self.armed:
+            return zero, f"fault: {self.fault}"
+        if self.mode == "zeroing":
+            u = self._zeroing_step(now)
+            reason = "zeroing" if self.armed else f"fault: {self.fault}"
+            return np.clip(u, -self.settings.command_limit, self.settings.command_limit), reason
+        if not self.has_request():
+            self.trip(f"controller silent: no {self.mode} request for tick {self.tick}")
+            return zero, f"fault: {self.fault}"
+        assert self.request is not None
+        u = np.asarray(self.request.u, dtype=float)
+        if u.size != n:
+            self.trip(f"controller sent {u.size} commands, the {self.settings.rig} rig has {n}")
+            return zero, f"fault: {self.fault}"
+        reason = "pass"
+        if self._limits is not None:
+            x, y, xd, yd = self._cart()
+            u, active = self._limits.apply(u, x, y, xd, yd)
+            if active != self.soft_active:
+                self.changes += 1
+            self.soft_active = active
+            if active:
+                reason = "soft limit " + ",".join(active)
+        u = np.clip(u, -self.settings.command_limit, self.settings.command_limit)
+        return u, reason
+
+    def _cart(self) -> tuple[float, float, float, float]:
+        """Carriage position and speed in the zeroed frame, from the raw motor angles."""
+        assert self.state is not None and self.zeroing is not None
+        m = self.state.motors
+        x, y = hbridge.cart_from_motor_angles(m[0], m[1], self.params.r_w1)
+        xd, yd = hbridge.cart_from_motor_angles(m[3], m[4], self.params.r_w1)
+        return x - self.zeroing.origin[0], y - self.zeroing.origin[1], xd, yd
+
+    def _check_state_faults(self) -> None:
+        assert self.state is not None
+        sw = self.state.switches
+        if self.settings.rig == "hbridge" and self.mode != "zeroing" and any(s > 0.5 for s in sw):
+            bank = "X_min/Y_min" if sw[0] > 0.5 else "X_max/Y_max"
+            self.trip(f"limit switch hit ({bank} bank)")
+            return
+        if self.mode == "inverted":
+            off = self._pendulum_from_upright()
+            if off is not None and off > self.settings.balance_window:
+                self.trip(
+                    f"pendulum fell: {math.degrees(off):.0f} deg from upright (window "
+                    f"{math.degrees(self.settings.balance_window):.0f} deg)"
+                )
+
+    def _zeroing_step(self, now: float) -> np.ndarray:
+        assert self.state is not None and self._procedure is not None
+        m = self.state.motors
+        x, y = hbridge.cart_from_motor_angles(m[0], m[1], self.params.r_w1)
+        sw = self.state.switches or (0.0, 0.0)
+        meas = CartMeasurement(
+            t=now,
+            x=x,
+            y=y,
+            omega1=m[3],
+            omega2=m[4],
+            low_switch=sw[0] > 0.5,
+            high_switch=sw[1] > 0.5,
+            pendulum_angle=m[2],
+            pendulum_speed=m[5],
+        )
+        u = self._procedure.step(meas)
+        if self._procedure.failed:
+            self.trip(self._procedure.failed)
+        elif self._procedure.result is not None:
+            self.zeroing = self._procedure.result
+            self._limits = SoftLimits(
+                self._gain,  # type: ignore[arg-type]
+                Envelope.from_axis_lengths(
+                    self.zeroing.axis_lengths,  # type: ignore[arg-type]
+                    self.settings.soft_margin,
+                ),
+            )
+            self._procedure = None
+            self.mode = "idle"
+            self.changes += 1
+        return u
+
+    def status(self) -> Status:
+        """The status message."""
+        z = self.zeroing
+        proc = self._procedure
+        warning = ""
+        if self.zeroing_speed_rpm > ZEROING_WARN_RPM:
+            warning = (
+                f"zeroing speed {self.zeroing_speed_rpm:.0f} rpm is above "
+                f"{ZEROING_WARN_RPM:.0f} rpm: axis lengths lose accuracy (switch delay)"
+            )
+        return Status(
+            mode=self.mode,
+            armed=self.armed,
+            fault=self.fault,
+            refusal=self.refusal,
+            zeroing_phase=proc.phase if proc is not None else ("done" if z else ""),
+            zeroing_progress=proc.progress if proc is not None else (1.0 if z else 0.0),
+            zeroed=z is not None,
+            axis_lengths=tuple(z.axis_lengths) if z else (),
+            zeroing_speed_rpm=self.zeroing_speed_rpm,
+            soft_limits=self.soft_active,
+            allowed_modes=self.allowed_modes(),
+            setpoint=self.setpoint,
+            origin=tuple(z.origin) if z else (),
+            pendulum_zero=z.pendulum_zero if z else 0.0,
+            warning=warning,
+            last_mode=self.last_mode,
+            tick=self.tick,
+        )
+
+    # -- persistence -------------------------------------------------------------------
+
+    def persistent(self) -> dict[str, Any]:
+        """What survives a restart (zeroing results, mode, settings, encoder epoch)."""
+        z = self.zeroing
+        return {
+            "mode": self.mode if self.mode != "fault" else self.last_mode,
+            "zeroing_speed_rpm": self.zeroing_speed_rpm,
+            "setpoint": list(self.setpoint),
+            "epoch": self.epoch,
+            "zeroing": None
+            if z is None
+            else {
+                "origin": list(z.origin),
+                "axis_lengths": list(z.axis_lengths),
+                "pendulum_zero": z.pendulum_zero,
+            },
+        }
+
+    def restore(self, saved: dict[str, Any]) -> None:
+        """Resume from :meth:`persistent`'s output: zeroing kept, rig latched."""
+        self.zeroing_speed_rpm = float(saved.get("zeroing_speed_rpm", self.zeroing_speed_rpm))
+        sp = saved.get("setpoint") or [0.0, 0.0]
+        self.setpoint = (float(sp[0]), float(sp[1]))
+        self.epoch = saved.get("epoch")
+        z = saved.get("zeroing")
+        if z:
+            self.zeroing = ZeroingResult(
+                origin=(float(z["origin"][0]), float(z["origin"][1])),
+                axis_lengths=tuple(float(v) for v in z["axis_lengths"]),  # type: ignore[arg-type]
+                pendulum_zero=float(z["pendulum_zero"]),
+            )
+            if self.settings.rig == "hbridge" and len(self.zeroing.axis_lengths) == 2:
+                self._limits = SoftLimits(
+                    self._gain,  # type: ignore[arg-type]
+                    Envelope.from_axis_lengths(
+                        self.zeroing.axis_lengths,  # type: ignore[arg-type]
+                        self.settings.soft_margin,
+                    ),
+                )
+        previous = saved.get("mode", "idle")
+        self.last_mode = previous if previous in MODES else "idle"
+        self.trip(f"supervisor restarted (was {self.last_mode}): re-arm to continue")

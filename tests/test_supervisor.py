@@ -1,0 +1,228 @@
+"""The supervisor's rules in-process: zeroing, soft limits, modes, faults, persistence."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pendulab import params
+from pendulab.emulator import HBridgeEmulator, HBridgeGeometry, HBridgeRig
+from pendulab.estimation import HBridgeStateEstimator
+from pendulab.messages import Request, State
+from pendulab.supervisor import (
+    Envelope,
+    SafetySettings,
+    SoftLimits,
+    Supervisor,
+    ZeroingResult,
+    cart_velocity_gain,
+    table_6_4_1_direction,
+)
+
+P = params.load("hbridge-thesis")
+DT = 1e-3
+
+
+class Bench:
+    """Rig + estimator + supervisor in one process, as the services chain them."""
+
+    def __init__(self, start=(0.07, -0.05), angle_deg: float = 0.0, speed_rpm: float = 150.0):
+        z0 = np.array([0, 0, 0, start[0], start[1], math.radians(angle_deg)])
+        self.rig = HBridgeRig(HBridgeEmulator(P, state=z0), HBridgeGeometry())
+        self.est = HBridgeStateEstimator(r_w1=P.r_w1)
+        self.sup = Supervisor(SafetySettings("hbridge", P.E), P, zeroing_speed_rpm=speed_rpm)
+        self.u = np.zeros(2)
+        self.tick = 0
+        self.now = 0.0
+        self.step()
+
+    def step(self, request: np.ndarray | None = None) -> np.ndarray:
+        frame, switches = self.rig.step(self.u)
+        raw = self.est.raw(frame)
+        z = self.est.state_from_raw(raw)
+        self.now += DT
+        self.sup.on_state(
+            State(rig="hbridge", tick=self.tick, x=tuple(z), motors=tuple(raw), switches=switches),
+            self.now,
+        )
+        if request is not None:
+            self.sup.on_request(Request(tick=self.tick, u=tuple(request), mode=self.sup.mode))
+        self.u, _ = self.sup.command(self.now)
+        self.tick += 1
+        return self.u
+
+    def zero(self) -> None:
+        assert self.sup.request_mode("zeroing")
+        for _ in range(60_000):
+            self.step()
+            if self.sup.mode != "zeroing":
+                break
+        assert self.sup.zeroed, self.sup.fault
+
+
+@pytest.fixture(scope="module")
+def zeroed_bench() -> Bench:
+    b = Bench()
+    b.zero()
+    return b
+
+
+def test_zeroing_finds_the_axis_lengths_and_ends_centred(zeroed_bench: Bench) -> None:
+    b = zeroed_bench
+    g = b.rig.geometry
+    lx, ly = b.sup.zeroing.axis_lengths
+    assert lx == pytest.approx(g.travel_x, rel=0.01)
+    assert ly == pytest.approx(g.travel_y, rel=0.01)
+    x, y = b.rig.emulator.state[3:5]
+    assert abs(x) < 2e-3 and abs(y) < 2e-3  # the rig frame's origin is the travel centre
+    assert b.rig.hard_limit_hits == 0
+    # The carriage started off-centre: the zeroed frame is centred on the rig, not on it.
+    st = b.sup.status()
+    assert st.zeroed and st.zeroing_phase == "done" and st.mode == "idle"
+    assert abs(st.pendulum_zero) < math.radians(0.5)  # the pendulum hung at power-up
+
+
+def test_pendulum_zero_found_when_it_powered_up_elsewhere() -> None:
+    b = Bench(angle_deg=20.0)  # encoder reads 0 at 20 deg; the pendulum then swings down
+    b.zero()
+    assert b.sup.zeroing.pendulum_zero == pytest.approx(math.radians(-20.0), abs=math.radians(0.5))
+
+
+def test_zeroing_speed_above_150_rpm_warns() -> None:
+    sup = Supervisor(SafetySettings("hbridge", P.E), P)
+    assert sup.status().warning == ""
+    sup.set_zeroing_speed(200.0)
+    assert "150 rpm" in sup.status().warning
+
+
+def test_soft_limit_stops_a_drive_into_the_wall_and_lets_it_back_out(zeroed_bench: Bench) -> None:
+    b = zeroed_bench
+    G = cart_velocity_gain(P)
+    push_x = np.linalg.solve(G, [0.4, 0.0])  # 0.4 m/s towards +X at steady state
+    push_x *= min(1.0, 20.0 / np.max(np.abs(push_x)))
+    # a "controller" in simple mode that always asks for +X
+    assert b.sup.request_mode("simple"), b.sup.refusal
+    hits = b.rig.hard_limit_hits
+    for _ in range(3000):
+        b.step(push_x)
+    x = b.rig.emulator.state[3]
+    env = b.sup._limits.envelope
+    assert b.sup.armed, b.sup.fault
+    assert x < env.half_x  # never reached the switch
+    assert b.rig.hard_limit_hits == hits
+    assert x > env.soft_x - 0.03  # it did get to the limit
+    assert "+x" in b.sup.soft_active
+    for _ in range(500):
+        b.step(-push_x)
+    assert b.rig.emulator.state[3] < x - 0.05  # and drives back in
+    b.sup.request_mode("idle")
+
+
+def test_directional_saturation_removes_only_the_outward_part() -> None:
+    G = cart_velocity_gain(P)
+    lim = SoftLimits(G, Envelope.from_axis_lengths((0.5, 0.4), 0.05))
+    rng = np.random.default_rng(0)
+    x_limit = lim.envelope.soft_x + 1e-3
+    for v in rng.uniform(-24, 24, (500, 2)):
+        out, active = lim.apply(v, x_limit, 0.0, 0.0, 0.0)
+        assert active == ("+x",)
+        assert G[0] @ out <= 1e-9  # never pushes further out
+        if G[0] @ v <= 0:
+            np.testing.assert_allclose(out, v)  # inward commands pass unchanged
+        assert G[1] @ out == pytest.approx(G[1] @ v, abs=1e-9) or G[0] @ v > 0
+
+
+def test_velocity_gain_has_the_sign_pattern_of_table_6_4_1() -> None:
+    G = cart_velocity_gain(P)
+    # pure +x, -x, +y, -y combinations of Table 6.4.2 with unit voltages
+    for v in ([-1, 1], [1, -1], [-1, -1], [1, 1]):
+        dx, dy = table_6_4_1_direction(*v)
+        vel = G @ np.array(v, dtype=float)
+        if dx:
+            assert np.sign(vel[0]) == dx
+        if dy:
+            assert np.sign(vel[1]) == dy
+    assert table_6_4_1_direction(1, 1) == (0, -1)  # both clockwise: -Y
+    assert table_6_4_1_direction(1, 0) == (-1, -1)
+
+
+def test_modes_need_zeroing_and_refusals_say_why() -> None:
+    b = Bench()
+    assert not b.sup.request_mode("inverted")
+    assert "needs zeroing first" in b.sup.refusal
+    assert "inverted" not in b.sup.status().allowed_modes
+    assert not b.sup.request_mode("swingup")  # a Furuta mode
+    assert "not a mode of the hbridge rig" in b.sup.refusal
+
+
+def test_inverted_refused_unless_the_pendulum_is_near_upright(zeroed_bench: Bench) -> None:
+    b = zeroed_bench
+    assert not b.sup.request_mode("inverted")
+    assert "from upright" in b.sup.refusal
+
+
+def test_estop_latches_until_rearm(zeroed_bench: Bench) -> None:
+    b = zeroed_bench
+    assert b.sup.request_mode("simple")
+    b.sup.estop("test")
+    u = b.step(np.array([5.0, 5.0]))
+    assert np.all(u == 0) and b.sup.mode == "fault" and not b.sup.armed
+    assert not b.sup.request_mode("simple") and "re-arm first" in b.sup.refusal
+    b.sup.rearm()
+    assert b.sup.mode == "idle" and b.sup.armed
+    assert np.all(b.step(np.array([5.0, 5.0])) == 0)  # idle until a mode is chosen
+
+
+def test_silent_controller_trips_and_stale_state_trips(zeroed_bench: Bench) -> None:
+    b = zeroed_bench
+    assert b.sup.request_mode("simple")
+    u = b.step(None)  # no request for this tick
+    assert np.all(u == 0) and "controller silent" in b.sup.fault
+    b.sup.rearm()
+    assert b.sup.request_mode("simple")
+    b.sup.check_timeouts(b.now + 0.05)
+    assert "state stale" in b.sup.fault
+    b.sup.rearm()
+
+
+def test_a_request_for_another_mode_or_tick_is_not_used(zeroed_bench: Bench) -> None:
+    b = zeroed_bench
+    assert b.sup.request_mode("simple")
+    b.sup.on_request(Request(tick=b.tick - 5, u=(3.0, 3.0), mode="simple"))
+    assert not b.sup.has_request()
+    b.sup.on_request(Request(tick=b.sup.tick, u=(3.0, 3.0), mode="inverted"))
+    assert not b.sup.has_request()
+    b.sup.request_mode("idle")
+
+
+def test_limit_switch_outside_zeroing_trips() -> None:
+    b = Bench(start=(0.252, 0.0))  # past the X_max switch (travel 0.50 m)
+    b.sup.zeroing = ZeroingResult((0.0, 0.0), (0.5, 0.4), 0.0)  # as if zeroed
+    assert b.sup.request_mode("simple")
+    for _ in range(3):  # the switch's detection delay is one tick
+        b.step(np.zeros(2))
+    assert "limit switch hit (X_max/Y_max bank)" in b.sup.fault
+    assert not b.sup.armed
+
+
+def test_restart_keeps_zeroing_but_comes_back_latched(zeroed_bench: Bench) -> None:
+    b = zeroed_bench
+    assert b.sup.request_mode("simple")
+    saved = b.sup.persistent()
+    fresh = Supervisor(SafetySettings("hbridge", P.E), P)
+    fresh.restore(saved)
+    assert fresh.zeroed and fresh.zeroing == b.sup.zeroing
+    assert not fresh.armed and "supervisor restarted (was simple)" in fresh.fault
+    assert fresh.status().last_mode == "simple"
+    b.sup.request_mode("idle")
+
+
+def test_encoder_restart_invalidates_zeroing(zeroed_bench: Bench) -> None:
+    sup = Supervisor(SafetySettings("hbridge", P.E), P)
+    sup.restore(zeroed_bench.sup.persistent())
+    sup.rearm()
+    st = State(rig="hbridge", tick=0, x=(0,) * 6, motors=(0,) * 6, epoch=99)
+    sup.epoch = 1
+    sup.on_state(st, 0.0)
+    assert not sup.zeroed and "encoder counts lost" in sup.fault
