@@ -136,6 +136,14 @@ def _validate(name: str, value: Any, meta: dict[str, Any]) -> Any:
         if rule == "floats":
             if not meta["min_len"] <= len(value) <= meta["max_len"]:
                 raise MessageError("shape", f"{name} has {len(value)} entries")
+            # Fast path for the common case (all floats, all finite, in range): the
+            # per-tick messages carry dozens of numbers and arrive a thousand times a
+            # second. Anything unusual falls through to the element-by-element check,
+            # which names the offending entry.
+            if value and set(map(type, value)) == {float}:
+                total = math.fsum(value) if len(value) < 3 else sum(value)
+                if math.isfinite(total) and meta["lo"] <= min(value) and max(value) <= meta["hi"]:
+                    return tuple(value)
             return tuple(_check_float(f"{name}[{i}]", v, meta["lo"], meta["hi"])
                          for i, v in enumerate(value))  # fmt: skip
         if len(value) > meta["max_len"]:
@@ -150,7 +158,7 @@ def _validate(name: str, value: Any, meta: dict[str, Any]) -> Any:
         for row in value:
             if not isinstance(row, list | tuple) or len(row) > meta["max_cols"]:
                 raise MessageError("shape", f"{name} rows must be lists of <= {meta['max_cols']}")
-            if not all(isinstance(c, int) and not isinstance(c, bool) for c in row):
+            if row and set(map(type, row)) != {int}:
                 raise MessageError("field", f"{name} entries must be integers")
             rows.append(tuple(row))
         if len({len(r) for r in rows}) > 1:
@@ -181,33 +189,43 @@ class Message:
     TYPE: ClassVar[str] = ""
 
     @classmethod
+    def _rules(cls) -> list[tuple[str, dict[str, Any], bool]]:
+        """(name, rule, required) per field, computed once per class."""
+        cached = _RULES.get(cls)
+        if cached is None:
+            cached = [
+                (
+                    f.name,
+                    dict(f.metadata),
+                    f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING,
+                )
+                for f in dataclasses.fields(cls)
+            ]
+            _RULES[cls] = cached
+        return cached
+
+    @classmethod
     def from_fields(cls: type[M], body: dict[str, Any]) -> M:
         """Validate a decoded body against the class's field rules."""
-        fields = {f.name: f for f in dataclasses.fields(cls)}
-        unknown = set(body) - set(fields)
-        if unknown:
-            raise MessageError("field", f"unknown field(s) {sorted(unknown)} in {cls.TYPE}")
+        rules = cls._rules()
+        if len(body) > len(rules) or not set(body) <= {name for name, _, _ in rules}:
+            unknown = sorted(set(body) - {name for name, _, _ in rules})
+            raise MessageError("field", f"unknown field(s) {unknown} in {cls.TYPE}")
         values = {}
-        for name, f in fields.items():
+        for name, meta, required in rules:
             if name not in body:
-                if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                if required:
                     raise MessageError("field", f"{cls.TYPE} misses field {name!r}")
                 continue
-            values[name] = _validate(name, body[name], dict(f.metadata))
+            values[name] = _validate(name, body[name], meta)
         return cls(**values)
 
     def to_fields(self) -> dict[str, Any]:
-        """Plain msgpack-able fields (tuples become lists)."""
+        """The fields as msgpack packs them (tuples go out as arrays)."""
+        return {name: getattr(self, name) for name, _, _ in self._rules()}
 
-        def plain(v: Any) -> Any:
-            if isinstance(v, tuple | list):
-                return [plain(x) for x in v]
-            if isinstance(v, dict):
-                return {k: plain(x) for k, x in v.items()}
-            return v
 
-        return {f.name: plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
-
+_RULES: dict[type, list[tuple[str, dict[str, Any], bool]]] = {}
 
 M = TypeVar("M", bound=Message)
 
@@ -245,6 +263,7 @@ class State(Message):
     switches: tuple[float, ...] = _floats(0, 4, 0.0, 1.0)
     zeroed: bool = _bool(False)
     epoch: int = _int(0, 2**32, default=0)
+    watchdog_tripped: bool = _bool(False)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -334,6 +334,10 @@ class SafetySettings:
         Soft-limit margin as a fraction of each axis length (sec. 6.4: 5 %).
     state_timeout, request_timeout : float
         Watchdogs on state freshness and on the controller's request [s].
+    max_missed_requests : int
+        Consecutive ticks without the controller's request before the fault latches;
+        each missed tick already outputs zero, so one scheduling hiccup costs one zero
+        tick instead of a trip, and a dead controller trips within this many ticks.
     balance_window : float
         In ``inverted`` the pendulum must stay within this of upright [rad]; beyond it
         the balance has failed and the rig is stopped (fault) before it thrashes on a
@@ -349,6 +353,7 @@ class SafetySettings:
     request_timeout: float = 0.003
     balance_window: float = math.radians(30.0)
     catch_window: float = math.radians(10.0)
+    max_missed_requests: int = 3
 
 
 @dataclass
@@ -379,6 +384,9 @@ class Supervisor:
     tick: int = -1
     epoch: int | None = None
     changes: int = 0
+    missed_requests: int = 0
+    late_requests: int = 0
+    _rearm_tick: int = -(10**9)
     _procedure: CartZeroing | None = None
     _limits: SoftLimits | None = None
     _gain: np.ndarray | None = None
@@ -456,7 +464,8 @@ class Supervisor:
             )
         elif mode == "zeroing":  # Furuta: the pot is absolute; the arm zeroes where it is
             assert self.state is not None
-            self.zeroing = ZeroingResult((float(self.state.x[0]), 0.0), (), 0.0)
+            raw_arm = self.state.motors[0] if self.state.motors else self.state.x[0]
+            self.zeroing = ZeroingResult((float(raw_arm), 0.0), (), 0.0)
             self.mode = "idle"
         self.changes += 1
 
@@ -477,6 +486,8 @@ class Supervisor:
 
     def rearm(self) -> None:
         """Clear a latched fault; the rig stays idle until a mode is chosen."""
+        self.missed_requests = 0
+        self._rearm_tick = self.tick
         self.armed = True
         self.fault = ""
         self.refusal = ""
@@ -517,6 +528,10 @@ class Supervisor:
         self.state = state
         self.state_time = now
         self.tick = state.tick
+        # The acquisition's own watchdog latched 0 V. Readings still in flight when a
+        # re-arm reached both services carry the old flag: give it 200 ticks to clear.
+        if state.watchdog_tripped and self.armed and state.tick > self._rearm_tick + 200:
+            self.trip("acquisition watchdog tripped (no actuator command in time): re-arm")
 
     def on_request(self, request: Request) -> None:
         """Take the controller's request (used only if it is for the latest tick)."""
@@ -564,8 +579,16 @@ class Supervisor:
             reason = "zeroing" if self.armed else f"fault: {self.fault}"
             return np.clip(u, -self.settings.command_limit, self.settings.command_limit), reason
         if not self.has_request():
-            self.trip(f"controller silent: no {self.mode} request for tick {self.tick}")
-            return zero, f"fault: {self.fault}"
+            self.missed_requests += 1
+            self.late_requests += 1
+            if self.missed_requests >= self.settings.max_missed_requests:
+                self.trip(
+                    f"controller silent: no {self.mode} request for "
+                    f"{self.missed_requests} ticks (last tick {self.tick})"
+                )
+                return zero, f"fault: {self.fault}"
+            return zero, "request late: zero this tick"
+        self.missed_requests = 0
         assert self.request is not None
         u = np.asarray(self.request.u, dtype=float)
         if u.size != n:

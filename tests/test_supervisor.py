@@ -177,8 +177,13 @@ def test_estop_latches_until_rearm(zeroed_bench: Bench) -> None:
 def test_silent_controller_trips_and_stale_state_trips(zeroed_bench: Bench) -> None:
     b = zeroed_bench
     assert b.sup.request_mode("simple")
-    u = b.step(None)  # no request for this tick
-    assert np.all(u == 0) and "controller silent" in b.sup.fault
+    u = b.step(None)  # no request for this tick: zero, not yet a fault
+    assert np.all(u == 0) and b.sup.armed
+    b.step(np.zeros(2))  # a request again: the count starts over
+    assert b.sup.missed_requests == 0
+    for _ in range(3):
+        u = b.step(None)
+    assert np.all(u == 0) and "controller silent" in b.sup.fault  # within three ticks
     b.sup.rearm()
     assert b.sup.request_mode("simple")
     b.sup.check_timeouts(b.now + 0.05)

@@ -1,0 +1,251 @@
+"""What every service shares: options, the Zenoh session, health, liveliness, shutdown.
+
+A service is ``async def run(rt: Runtime) -> None``; :func:`service_main` parses the
+common options, loads the configuration, opens the session (``with zenoh.open(...)``
+so it is always closed: a session with callback subscribers left open hangs the
+interpreter at exit), declares the liveliness token and the health publisher, and runs
+``run`` under anyio until SIGINT or SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import logging
+import math
+import signal
+import sys
+import time
+from collections.abc import Awaitable, Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+import anyio
+import zenoh
+from pendulab import config as config_mod
+from pendulab.bus import Counters, Inbox, Publisher, ZenohSettings, decode_counted, health_message
+from pendulab.config import ConfigError, RigConfig
+from pendulab.keys import RigKeys
+from pendulab.messages import Freshness, Message
+
+M = TypeVar("M", bound=Message)
+
+HEALTH_PERIOD = 0.5  # s
+
+
+@dataclass
+class TickRate:
+    """Ticks per second over a sliding second."""
+
+    _times: list[float] = field(default_factory=list)
+
+    def mark(self, now: float | None = None) -> None:
+        """Count one tick."""
+        now = time.monotonic() if now is None else now
+        self._times.append(now)
+        if len(self._times) > 4096 or (self._times and now - self._times[0] > 2.0):
+            cutoff = now - 1.0
+            self._times = [t for t in self._times if t >= cutoff]
+
+    def rate(self, now: float | None = None) -> float:
+        """Ticks in the last second."""
+        now = time.monotonic() if now is None else now
+        return float(sum(1 for t in self._times if now - t <= 1.0))
+
+
+class Runtime:
+    """One service's connection to the rig's Zenoh network."""
+
+    def __init__(self, name: str, cfg: RigConfig, session: zenoh.Session) -> None:
+        self.name = name
+        self.cfg = cfg
+        self.session = session
+        self.keys = RigKeys(cfg.rig_id)
+        self.counters = Counters(name)
+        self.ticks = TickRate()
+        self.started = time.monotonic()
+        self.info: dict[str, float] = {}
+        self.state = "starting"
+        self._entities: list[Any] = []
+        self._token: Any = None
+        self.log = logging.getLogger(f"pendulab.{name}")
+
+    def ready(self) -> None:
+        """Declare the liveliness token: the service is set up and serving.
+
+        Called by each service once its set-up is done (laws designed, backend open), so
+        that "alive" means ready: the launcher and the tests wait on these tokens.
+        """
+        if self._token is None:
+            # Everything allocated during set-up (numpy, scipy, numba, the laws) lives for
+            # the whole run: move it out of the collector's sight, so that a full
+            # collection does not walk a million objects and stall a tick by 100 ms.
+            gc.collect()
+            gc.freeze()
+            self._token = self.session.liveliness().declare_token(self.keys.alive(self.name))
+            self.state = "running"
+            self.log.info("ready")
+
+    def publisher(self, key: str, *, queryable: bool = True) -> Publisher:
+        """A numbered publisher on ``key`` that answers queries with its last message."""
+        pub = Publisher(
+            self.session, key, src=self.name, counters=self.counters, queryable=queryable
+        )
+        self._entities.append(pub)
+        return pub
+
+    def inbox(self, *keys: str, capacity: int = 64) -> Inbox:
+        """An inbox fed by subscribers on ``keys``."""
+        box = Inbox(capacity, self.counters)
+        for key in keys:
+            self._entities.append(self.session.declare_subscriber(key, box.callback))
+        return box
+
+    def latest(self, key: str, on_sample: Callable[[str, bytes], None]) -> None:
+        """Subscribe with a plain callback (runs on a Zenoh thread: keep it tiny)."""
+
+        def callback(sample: zenoh.Sample) -> None:
+            on_sample(str(sample.key_expr), sample.payload.to_bytes())
+
+        self._entities.append(self.session.declare_subscriber(key, callback))
+
+    def decode(
+        self, payload: bytes, expected: type[M], freshness: Freshness | None = None
+    ) -> tuple[Any, M] | None:
+        """Decode and validate, counting any rejection; ``None`` if dropped."""
+        return decode_counted(payload, expected, self.counters, freshness)
+
+    async def health_loop(self) -> None:
+        """Publish health twice a second on ``health/<name>`` (also queryable there)."""
+        pub = self.publisher(self.keys.health(self.name))
+        while True:
+            pub.put(
+                health_message(
+                    self.counters,
+                    started=self.started,
+                    tick_rate=self.ticks.rate(),
+                    state=self.state,
+                    info=self.info,
+                )
+            )
+            await anyio.sleep(HEALTH_PERIOD)
+
+    def close(self) -> None:
+        """Undeclare everything this runtime declared."""
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+        for entity in reversed(self._entities):
+            try:
+                entity.undeclare()
+            except Exception:
+                self.log.debug("undeclare failed", exc_info=True)
+        self._entities.clear()
+
+
+def common_parser(name: str, description: str) -> argparse.ArgumentParser:
+    """The options every service takes (the launcher passes them to each child)."""
+    p = argparse.ArgumentParser(prog=f"pendulab-{name}", description=description)
+    p.add_argument("--config", help="deployment configuration (TOML, see deploy/)")
+    p.add_argument("--rig", choices=("hbridge", "furuta"), help="rig (without --config)")
+    p.add_argument("--rig-id", help="rig id, the key chunk after pendulab/")
+    p.add_argument("--params", help="parameter set or file")
+    p.add_argument("--zenoh-mode", choices=("peer", "client", "router"))
+    p.add_argument("--listen", action="append", help="Zenoh endpoint to listen on")
+    p.add_argument("--connect", action="append", help="Zenoh endpoint to connect to")
+    p.add_argument("--multicast-scouting", action="store_true", default=None)
+    p.add_argument("--timing", choices=("realtime", "lockstep"))
+    p.add_argument("--rate", type=float, help="control rate [Hz]")
+    p.add_argument("--log-level", default="INFO")
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> RigConfig:
+    """The configuration file with the command-line overrides applied."""
+    if args.config:
+        cfg = config_mod.load(args.config)
+    elif args.rig:
+        cfg = config_mod.from_mapping({"rig": args.rig}, source="command line")
+    else:
+        raise ConfigError("give --config FILE or --rig {hbridge,furuta}")
+    zenoh_changes: dict[str, Any] = {}
+    if args.zenoh_mode:
+        zenoh_changes["mode"] = args.zenoh_mode
+    if args.listen:
+        zenoh_changes["listen"] = tuple(args.listen)
+    if args.connect:
+        zenoh_changes["connect"] = tuple(args.connect)
+    if args.multicast_scouting:
+        zenoh_changes["multicast_scouting"] = True
+    import dataclasses
+
+    z = dataclasses.replace(cfg.zenoh, **zenoh_changes) if zenoh_changes else None
+    return config_mod.with_overrides(
+        cfg,
+        rig_id=args.rig_id,
+        params=args.params,
+        zenoh=z,
+        timing__mode=args.timing,
+        timing__rate_hz=args.rate,
+    )
+
+
+def service_main(
+    name: str,
+    run: Callable[[Runtime], Awaitable[None]],
+    argv: Sequence[str] | None = None,
+    *,
+    description: str = "",
+    extra_args: Callable[[argparse.ArgumentParser], None] | None = None,
+) -> int:
+    """Parse options, open Zenoh, run ``run(runtime)`` until a signal; return the exit code."""
+    parser = common_parser(name, description or f"pendulab {name} service")
+    if extra_args is not None:
+        extra_args(parser)
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=getattr(logging, str(args.log_level).upper(), logging.INFO),
+        format=f"%(asctime)s {name} %(levelname)s %(message)s",
+        stream=sys.stderr,
+    )
+    # Zenoh delivers samples on its own threads, which need the GIL: with the default
+    # 5 ms switch interval a busy main thread would hold them back for up to 5 ms.
+    sys.setswitchinterval(2e-4)
+    try:
+        cfg = config_from_args(args)
+    except (ConfigError, ValueError) as exc:
+        print(f"pendulab-{name}: error: {exc}", file=sys.stderr)
+        return 2
+    settings: ZenohSettings = cfg.zenoh
+    with zenoh.open(settings.to_config()) as session:
+        rt = Runtime(name, cfg, session)
+        rt.args = args  # type: ignore[attr-defined]
+        try:
+            anyio.run(_supervise, rt, run, backend="asyncio")
+        finally:
+            rt.close()
+    return 0
+
+
+async def _supervise(rt: Runtime, run: Callable[[Runtime], Awaitable[None]]) -> None:
+    async with anyio.create_task_group() as tg:
+
+        async def stop_on_signal() -> None:
+            with anyio.open_signal_receiver(signal.SIGINT, signal.SIGTERM) as signals:
+                async for signum in signals:
+                    rt.log.info("stopping on %s", signal.Signals(signum).name)
+                    tg.cancel_scope.cancel()
+                    return
+
+        async def body() -> None:
+            await run(rt)
+            tg.cancel_scope.cancel()
+
+        tg.start_soon(stop_on_signal)
+        tg.start_soon(rt.health_loop)
+        tg.start_soon(body)
+
+
+def finite_or(value: float, default: float) -> float:
+    """``value`` if finite, else ``default``."""
+    return value if math.isfinite(value) else default

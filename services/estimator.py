@@ -1,0 +1,141 @@
+"""Estimator: raw sensor readings -> state, every tick.
+
+H-bridge: motor angles and speeds from the three encoders (seed 000 ch. 3), the
+carriage position and speed by eq. 6.2 in the zeroed frame the supervisor found, the
+pendulum angle from its zero. Furuta: arm encoder and potentiometer through the
+low-pass and difference of seed 001 sec. 3.2.4. The zeroing results come from the
+supervisor's status; a new encoder epoch (the acquisition restarted) resets the speed
+estimators.
+
+Run: ``python -m pendulab.services.estimator --config deploy/hbridge-emulated.toml``
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from pendulab import params as params_mod
+from pendulab.emulator import FurutaFrame, HBridgeFrame
+from pendulab.estimation import FurutaStateEstimator, HBridgeStateEstimator
+from pendulab.messages import Freshness, Sensors, State, Status
+from pendulab.services._runtime import Runtime, service_main
+
+
+class HBridgeStateStep:
+    """Sensors -> State for the H-bridge rig."""
+
+    def __init__(self, r_w1: float) -> None:
+        self.est = HBridgeStateEstimator(r_w1=r_w1)
+        self.epoch: int | None = None
+
+    def zero(self, status: Status) -> None:
+        if status.zeroed and len(status.origin) == 2:
+            self.est.origin = (status.origin[0], status.origin[1])
+            self.est.pendulum_zero = status.pendulum_zero
+        elif not status.zeroed:
+            self.est.origin = (0.0, 0.0)
+            self.est.pendulum_zero = 0.0
+
+    def __call__(self, s: Sensors, zeroed: bool) -> State:
+        if s.epoch != self.epoch:
+            self.est.reset()
+            self.epoch = s.epoch
+        frame = HBridgeFrame(
+            t=np.asarray(s.sample_t, dtype=float), counts=np.asarray(s.counts, dtype=np.int64)
+        )
+        if frame.counts.shape != (3, frame.t.size):
+            raise ValueError(f"H-bridge sensors need 3 x {frame.t.size} counts")
+        raw = self.est.raw(frame)
+        z = self.est.state_from_raw(raw)
+        return State(
+            rig="hbridge",
+            tick=s.tick,
+            x=tuple(z.tolist()),
+            motors=tuple(raw.tolist()),
+            switches=s.switches,
+            zeroed=zeroed,
+            epoch=s.epoch,
+            watchdog_tripped=s.watchdog_tripped,
+        )
+
+
+class FurutaStateStep:
+    """Sensors -> State for the Furuta rig."""
+
+    def __init__(self, dt: float) -> None:
+        self.est = FurutaStateEstimator(dt=dt)
+        self.arm_zero = 0.0
+        self.epoch: int | None = None
+
+    def zero(self, status: Status) -> None:
+        self.arm_zero = status.origin[0] if status.zeroed and status.origin else 0.0
+
+    def __call__(self, s: Sensors, zeroed: bool) -> State:
+        if s.epoch != self.epoch:
+            self.est.reset()
+            self.epoch = s.epoch
+        if len(s.counts) != 1 or len(s.counts[0]) != 1 or len(s.analog) != 1:
+            raise ValueError("Furuta sensors need one arm count and one potentiometer reading")
+        x = self.est.update(FurutaFrame(s.sample_t[-1], s.counts[0][0], s.analog[0]))
+        x[0] -= self.arm_zero
+        return State(
+            rig="furuta",
+            tick=s.tick,
+            x=tuple(x.tolist()),
+            motors=(x[0] + self.arm_zero, float(s.analog[0])),
+            zeroed=zeroed,
+            epoch=s.epoch,
+            watchdog_tripped=s.watchdog_tripped,
+        )
+
+
+async def run(rt: Runtime) -> None:
+    """The estimator service."""
+    p = params_mod.load(rt.cfg.params_name, rig=rt.cfg.rig)
+    step: HBridgeStateStep | FurutaStateStep
+    step = (
+        HBridgeStateStep(p.r_w1)
+        if rt.cfg.rig == "hbridge"
+        else FurutaStateStep(rt.cfg.control_period)
+    )
+    pub = rt.publisher(rt.keys.state)
+    inbox = rt.inbox(rt.keys.sensors, rt.keys.status, capacity=32)
+    fresh = Freshness()
+    zeroed = False
+    rt.ready()
+    while True:
+        key, payload, _ = await inbox.get()
+        if key == rt.keys.status:
+            got_status = rt.decode(payload, Status)
+            if got_status is not None:
+                step.zero(got_status[1])
+                zeroed = got_status[1].zeroed
+            continue
+        got = rt.decode(payload, Sensors, fresh)
+        if got is None:
+            continue
+        header, sensors = got
+        if sensors.rig != rt.cfg.rig:
+            rt.counters.drop("rig", f"{sensors.rig} sensors on a {rt.cfg.rig} rig")
+            continue
+        try:
+            state = step(sensors, zeroed)  # type: ignore[arg-type]
+        except ValueError as exc:
+            rt.counters.drop("shape", str(exc))
+            continue
+        if not all(math.isfinite(v) for v in state.x):
+            rt.counters.drop("nonfinite", "estimate not finite")
+            continue
+        pub.put(state, sim_t=header.sim_t)
+        rt.ticks.mark()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point."""
+    return service_main("estimator", run, argv, description=__doc__.splitlines()[0])
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

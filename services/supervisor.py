@@ -1,0 +1,206 @@
+"""Supervisor: the only publisher of actuator commands.
+
+Per state message (one per tick) it waits for the controller's request for that tick
+(up to ``request_timeout_ms``), applies the rules of :mod:`pendulab.supervisor`
+(mode, zeroing, soft limits, clamp, watchdogs) and publishes the actuator command. It
+handles the operator commands (mode, zeroing speed, set-point, e-stop, re-arm),
+publishes its status on every change and ten times a second, and keeps zeroing results
+and the mode in a small state file so that they survive its own restart.
+
+Run: ``python -m pendulab.services.supervisor --config deploy/hbridge-emulated.toml``
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import anyio
+import numpy as np
+from pendulab import params as params_mod
+from pendulab.messages import (
+    Actuator,
+    Freshness,
+    OperatorEStop,
+    OperatorMode,
+    OperatorRearm,
+    OperatorSetpoint,
+    OperatorZeroingSpeed,
+    Request,
+    State,
+)
+from pendulab.services._runtime import Runtime, service_main
+from pendulab.supervisor import SafetySettings, Supervisor
+
+STATUS_PERIOD = 0.1  # s
+
+
+def state_file(rt: Runtime) -> Path:
+    """Where zeroing results and the mode are kept."""
+    configured = rt.cfg.supervisor.state_file
+    if configured:
+        return Path(configured)
+    base = Path(rt.cfg.source).parent if rt.cfg.source.endswith(".toml") else Path.cwd()
+    return base / f".{rt.cfg.rig_id}-supervisor.json"
+
+
+def write_atomically(path: Path, text: str) -> None:
+    """Write via a temporary file and rename, so a crash never leaves half a file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def make_supervisor(rt: Runtime) -> Supervisor:
+    """The core object, restored from the state file when there is one."""
+    p = params_mod.load(rt.cfg.params_name, rig=rt.cfg.rig)
+    sc = rt.cfg.supervisor
+    lockstep = rt.cfg.timing.mode == "lockstep"
+    # In lockstep nothing waits on the wall clock except the watchdogs, which must then
+    # tolerate a loaded machine: twenty times the real-time limits.
+    scale = 20.0 if lockstep else 1.0
+    limit = p.E if rt.cfg.rig == "hbridge" else p.u_max
+    settings = SafetySettings(
+        rig=rt.cfg.rig,
+        command_limit=limit,
+        soft_margin=sc.soft_margin,
+        state_timeout=scale * sc.state_timeout_ms / 1e3,
+        request_timeout=scale * sc.request_timeout_ms / 1e3,
+    )
+    sup = Supervisor(settings, p, zeroing_speed_rpm=sc.zeroing_speed_rpm)
+    path = state_file(rt)
+    if path.exists():
+        try:
+            sup.restore(json.loads(path.read_text(encoding="utf-8")))
+            rt.log.warning("restored from %s: %s", path, sup.fault)
+        except (ValueError, KeyError, TypeError) as exc:
+            rt.log.error("ignoring unreadable state file %s (%s)", path, exc)
+    return sup
+
+
+async def run(rt: Runtime) -> None:
+    """The supervisor service."""
+    sup = make_supervisor(rt)
+    path = state_file(rt)
+    actuator_pub = rt.publisher(rt.keys.actuator)
+    status_pub = rt.publisher(rt.keys.status)
+    k = rt.keys
+    inbox = rt.inbox(k.state, k.request, k.operator_all, capacity=64)
+    fresh_state, fresh_request = Freshness(), Freshness()
+    operator_types = {
+        k.operator("mode"): OperatorMode,
+        k.operator("zeroing_speed"): OperatorZeroingSpeed,
+        k.operator("setpoint"): OperatorSetpoint,
+        k.operator("estop"): OperatorEStop,
+        k.operator("rearm"): OperatorRearm,
+    }
+    pending: int | None = None  # tick whose actuator command is still to be sent
+    deadline = math.inf
+    published_changes = -1
+    saved: str | None = None
+    last_status = 0.0
+
+    def publish_actuator() -> None:
+        nonlocal pending, deadline
+        u, reason = sup.command(time.monotonic())
+        actuator_pub.put(
+            Actuator(tick=max(sup.tick, 0), u=tuple(np.asarray(u).tolist()),
+                     armed=sup.armed, reason=reason),
+            sim_t=None,
+        )  # fmt: skip
+        pending, deadline = None, math.inf
+
+    def publish_status(force: bool = False) -> None:
+        nonlocal published_changes, saved, last_status
+        if not force and sup.changes == published_changes:
+            return
+        published_changes = sup.changes
+        last_status = time.monotonic()
+        status_pub.put(sup.status())
+        text = json.dumps(sup.persistent(), indent=1)
+        if text != saved:
+            write_atomically(path, text)
+            saved = text
+
+    publish_status(force=True)
+    rt.ready()
+    while True:
+        now = time.monotonic()
+        wait = min(deadline, now + sup.settings.state_timeout, last_status + STATUS_PERIOD) - now
+        item = None
+        with anyio.move_on_after(max(wait, 0.0)):
+            item = await inbox.get()
+        now = time.monotonic()
+        if item is None:
+            if pending is not None and now >= deadline:
+                publish_actuator()  # the request did not come: zero this tick (or trip)
+            else:
+                was_armed = sup.armed
+                sup.check_timeouts(now)
+                if was_armed and not sup.armed:
+                    publish_actuator()  # latched: tell the acquisition at once
+            publish_status(force=now - last_status >= STATUS_PERIOD)
+            continue
+        key, payload, _ = item
+        if key == k.state:
+            got = rt.decode(payload, State, fresh_state)
+            if got is None:
+                continue
+            if got[1].rig != rt.cfg.rig:
+                rt.counters.drop("rig", f"{got[1].rig} state on a {rt.cfg.rig} rig")
+                continue
+            if pending is not None:
+                publish_actuator()  # a new tick overtook the old one
+            sup.on_state(got[1], now)
+            rt.ticks.mark()
+            if sup.needs_request and not sup.has_request():
+                pending, deadline = sup.tick, now + sup.settings.request_timeout
+            else:
+                publish_actuator()
+        elif key == k.request:
+            got_r = rt.decode(payload, Request, fresh_request)
+            if got_r is None:
+                continue
+            sup.on_request(got_r[1])
+            if pending is not None and sup.has_request():
+                publish_actuator()
+        elif key in operator_types:
+            got_o = rt.decode(payload, operator_types[key])
+            if got_o is None:
+                continue
+            body = got_o[1]
+            if isinstance(body, OperatorMode):
+                sup.request_mode(body.mode)
+            elif isinstance(body, OperatorZeroingSpeed):
+                sup.set_zeroing_speed(body.rpm)
+            elif isinstance(body, OperatorSetpoint):
+                sup.set_setpoint(body.x, body.y)
+            elif isinstance(body, OperatorEStop):
+                sup.estop(body.reason)
+                publish_actuator()
+            elif isinstance(body, OperatorRearm):
+                sup.rearm()
+        publish_status()
+        rt.info.update({"late_requests": float(sup.late_requests), "armed": float(sup.armed)})
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point."""
+    return service_main("supervisor", run, argv, description=__doc__.splitlines()[0])
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

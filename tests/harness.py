@@ -1,0 +1,223 @@
+"""Multi-process test rig: real services as separate processes on a real Zenoh session.
+
+A :class:`RigProcesses` writes a configuration for a free loopback port, opens the hub
+session in the test process (the role ``pendulab up`` plays), starts the chosen
+services with ``python -m pendulab.services.<name>`` and waits for their liveliness
+tokens. The test then talks to the rig exactly as a user's client would: operator
+commands with ``put``, state with subscribers and ``get``.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import zenoh
+from pendulab import messages as m
+from pendulab.bus import ZenohSettings, alive_services, query_latest
+from pendulab.keys import RigKeys
+
+ROOT = Path(__file__).resolve().parents[1]
+CORE = ("acquisition", "estimator", "supervisor", "controller")
+
+
+def free_port() -> int:
+    """A TCP port on loopback that nothing listens on right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def write_config(
+    directory: Path, *, rig: str, port: int, timing: str = "lockstep", extra: str = ""
+) -> Path:
+    """A deployment configuration for a test run on ``port``."""
+    rate = 1000.0 if rig == "hbridge" else 200.0
+    timeouts = "state_timeout_ms = 5.0\nrequest_timeout_ms = 3.0"
+    if rig == "furuta":
+        timeouts = "state_timeout_ms = 15.0\nrequest_timeout_ms = 4.0"
+    text = f"""
+rig_id = "test"
+rig = "{rig}"
+[zenoh]
+mode = "peer"
+listen = ["tcp/127.0.0.1:0"]
+connect = ["tcp/127.0.0.1:{port}"]
+[timing]
+mode = "{timing}"
+rate_hz = {rate}
+[supervisor]
+zeroing_speed_rpm = 150.0
+{timeouts}
+state_file = "{directory / "supervisor-state.json"}"
+[logger]
+directory = "{directory / "runs"}"
+{extra}
+"""
+    path = directory / "rig.toml"
+    path.write_text(text)
+    return path
+
+
+@dataclass
+class Recorder:
+    """Keeps decoded messages of one key as they arrive (on Zenoh's thread)."""
+
+    expected: type[m.Message]
+    maxlen: int = 200_000
+    items: deque[tuple[m.Header, Any, float]] = field(default_factory=deque)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        try:
+            header, body = m.decode(sample.payload.to_bytes(), self.expected)
+        except m.MessageError:
+            return
+        with self.lock:
+            self.items.append((header, body, time.monotonic()))
+            if len(self.items) > self.maxlen:
+                self.items.popleft()
+
+    def last(self) -> Any | None:
+        with self.lock:
+            return self.items[-1][1] if self.items else None
+
+    def since(self, t0: float) -> list[Any]:
+        with self.lock:
+            return [b for _, b, t in self.items if t >= t0]
+
+
+class RigProcesses:
+    """The rig's services as child processes, and a client session to talk to them."""
+
+    def __init__(
+        self, tmp: Path, *, rig: str = "hbridge", timing: str = "lockstep",
+        services: Iterable[str] = CORE, extra_config: str = "",
+    ) -> None:  # fmt: skip
+        self.tmp = tmp
+        self.rig = rig
+        self.port = free_port()
+        self.config = write_config(tmp, rig=rig, port=self.port, timing=timing, extra=extra_config)
+        self.keys = RigKeys("test")
+        self.services = list(services)
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        settings = ZenohSettings(listen=(f"tcp/127.0.0.1:{self.port}",))
+        self.session = zenoh.open(settings.to_config())
+        self._subs: list[Any] = []
+        self._pubs: dict[str, Any] = {}
+        self._seq = 0
+
+    # -- processes -----------------------------------------------------------------------
+
+    def start(self, *names: str, wait: bool = True) -> None:
+        for name in names or self.services:
+            log = open(self.tmp / f"{name}.log", "ab")  # noqa: SIM115 - owned by the child
+            self.procs[name] = subprocess.Popen(
+                [sys.executable, "-m", f"pendulab.services.{name}", "--config", str(self.config)],
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                cwd=self.tmp,
+                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            )
+        if wait:
+            self.wait_alive(names or self.services)
+
+    def wait_alive(self, names: Iterable[str], timeout: float = 60.0) -> None:
+        names = set(names)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            alive = alive_services(self.session, self.keys.alive_all, timeout=0.5)
+            if names <= alive:
+                return
+            for name in names:
+                proc = self.procs.get(name)
+                if proc is not None and proc.poll() is not None:
+                    raise RuntimeError(f"{name} exited with {proc.returncode}:\n{self.log(name)}")
+            time.sleep(0.1)
+        raise TimeoutError(f"services not alive after {timeout} s: {names - alive}")
+
+    def kill(self, name: str, sig: int = signal.SIGKILL) -> None:
+        proc = self.procs[name]
+        proc.send_signal(sig)
+        proc.wait(timeout=10)
+
+    def log(self, name: str) -> str:
+        path = self.tmp / f"{name}.log"
+        return path.read_text(errors="replace")[-4000:] if path.exists() else ""
+
+    def close(self) -> None:
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        for proc in self.procs.values():
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=5)
+        for sub in self._subs:
+            sub.undeclare()
+        for pub in self._pubs.values():
+            pub.undeclare()
+        self.session.close()
+
+    def __enter__(self) -> RigProcesses:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- talking to the rig ----------------------------------------------------------------
+
+    def record(self, key: str, expected: type[m.Message]) -> Recorder:
+        rec = Recorder(expected)
+        self._subs.append(self.session.declare_subscriber(key, rec))
+        return rec
+
+    def put(self, key: str, body: m.Message) -> None:
+        if key not in self._pubs:
+            self._pubs[key] = self.session.declare_publisher(key)
+        self._seq += 1
+        self._pubs[key].put(m.encode(body, seq=self._seq, src="test-operator"))
+
+    def put_raw(self, key: str, payload: bytes) -> None:
+        if key not in self._pubs:
+            self._pubs[key] = self.session.declare_publisher(key)
+        self._pubs[key].put(payload)
+
+    def operator(self, command: str, body: m.Message) -> None:
+        self.put(self.keys.operator(command), body)
+
+    def get(self, key: str, expected: type[m.Message], timeout: float = 2.0) -> Any | None:
+        for _, payload in query_latest(self.session, key, timeout=timeout):
+            try:
+                return m.decode(payload, expected)[1]
+            except m.MessageError:
+                continue
+        return None
+
+    def status(self) -> m.Status | None:
+        return self.get(self.keys.status, m.Status)
+
+    def wait_for(
+        self, predicate: Callable[[], bool], timeout: float, what: str, interval: float = 0.05
+    ) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return
+            time.sleep(interval)
+        raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+    def health(self, service: str) -> m.Health | None:
+        return self.get(self.keys.health(service), m.Health)
