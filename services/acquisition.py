@@ -98,7 +98,7 @@ class HBridgeBackend:
     rig: str = "hbridge"
     n_inputs: int = 2
     tick: int = -1
-    hand_torque: float = 0.0
+    held_angle: float | None = None
 
     @property
     def control_period(self) -> float:
@@ -109,10 +109,10 @@ class HBridgeBackend:
         return self.rig_model.emulator.t
 
     def step(self, command: np.ndarray) -> Sensors:
-        if self.hand_torque:
-            dt = self.control_period
-            self.rig_model.apply_impulse(np.array([0.0, 0.0, self.hand_torque * dt]))
         frame, switches = self.rig_model.step(command)
+        if self.held_angle is not None:  # the operator's hand keeps the pendulum still
+            z = self.rig_model.emulator.state
+            z[5], z[2] = self.held_angle, 0.0
         self.tick += 1
         return Sensors(
             rig="hbridge",
@@ -125,7 +125,11 @@ class HBridgeBackend:
         )
 
     def disturb(self, kind: str, scale: float) -> None:
-        if kind == "tap":
+        if kind == "hold":
+            self.held_angle = float(self.rig_model.emulator.state[5])
+        elif kind == "release":
+            self.held_angle = None
+        elif kind == "tap":
             # The tap of seed 001 sec. 1.2 (5 g on a 15 cm thread from 30 degrees,
             # 4.3e-3 N s: see furuta_control.tap_impulse), here struck on the bob at l_p.
             p = self.rig_model.params
@@ -164,6 +168,8 @@ class FurutaBackend:
         )
 
     def disturb(self, kind: str, scale: float) -> None:
+        if kind != "tap":
+            return  # the Furuta pendulum swings itself up: no hand needed
         if kind == "tap":
             from pendulab.furuta_control import tap_impulse
 
@@ -190,7 +196,10 @@ def make_backend(rt: Runtime) -> Backend:
         geometry = HBridgeGeometry(
             travel_x=acq.travel_x, travel_y=acq.travel_y, switch_delay=acq.switch_delay_ms / 1e3
         )
-        return HBridgeBackend(HBridgeRig(emu, geometry), epoch)
+        backend = HBridgeBackend(HBridgeRig(emu, geometry), epoch)
+        if acq.hold_pendulum:
+            backend.held_angle = angle
+        return backend
     emu_f = FurutaEmulator(
         p, state=np.array([0.0, angle, 0.0, 0.0]), control_period=cfg.control_period
     )
@@ -266,10 +275,7 @@ class Loop:
         self.actuator = actuator
         self.events: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
         self.stop = threading.Event()
-        # In lockstep the watchdog waits on the other services' pace, not a motor's:
-        # it tolerates a loaded machine (twenty times, as the supervisor's watchdogs).
-        scale = 20.0 if rt.cfg.timing.mode == "lockstep" else 1.0
-        self.watchdog_s = scale * rt.cfg.acquisition.watchdog_ms / 1e3
+        self.watchdog_s = rt.cfg.timeout_scale * rt.cfg.acquisition.watchdog_ms / 1e3
         self.tripped = False
         self.trip_reason = ""
         self.overruns = 0

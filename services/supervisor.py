@@ -68,10 +68,7 @@ def make_supervisor(rt: Runtime) -> Supervisor:
     """The core object, restored from the state file when there is one."""
     p = params_mod.load(rt.cfg.params_name, rig=rt.cfg.rig)
     sc = rt.cfg.supervisor
-    lockstep = rt.cfg.timing.mode == "lockstep"
-    # In lockstep nothing waits on the wall clock except the watchdogs, which must then
-    # tolerate a loaded machine: twenty times the real-time limits.
-    scale = 20.0 if lockstep else 1.0
+    scale = rt.cfg.timeout_scale
     limit = p.E if rt.cfg.rig == "hbridge" else p.u_max
     settings = SafetySettings(
         rig=rt.cfg.rig,

@@ -2,23 +2,34 @@
 
 ``pendulab demo`` (the default) runs the headless simulated demo; ``linearize`` and
 ``lqr`` print the numbers a control engineer wants to check against the seeds;
-``params`` lists the shipped parameter sets. Errors in files or arguments print one
-line naming the problem and exit with status 2.
+``params`` lists the shipped parameter sets. ``up`` runs the rig's services under the
+launcher; ``get`` and ``sub`` read the live rig as JSON lines; ``export`` turns a
+logged run (MCAP) into the CSVs the identification tools read. Errors in files or
+arguments print one line naming the problem and exit with status 2.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import queue
 import sys
+import threading
+import time
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pendulab import params as params_mod
 from pendulab.params import ParameterError
 
+if TYPE_CHECKING:
+    from pendulab.bus import ZenohSettings
+
 RIGS = ("hbridge", "furuta")
+#: Samples ``pendulab sub`` holds while its output is slower than the rig; beyond it the
+#: oldest are dropped (and counted) rather than letting memory grow without bound.
+SUB_BACKLOG = 10_000
 
 
 def _complex_pairs(values: np.ndarray) -> list[list[float]]:
@@ -170,6 +181,293 @@ def cmd_demo(args: argparse.Namespace) -> None:
     demo_main(json_output=args.json)
 
 
+# ------------------------------------------------------------------- the live rig
+
+
+def _error(command: str, text: str) -> None:
+    print(f"pendulab {command}: error: {text}", file=sys.stderr)
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    """Start the rig's services, show their health, restart crashed ones, stop on a signal."""
+    from pendulab import launcher
+    from pendulab.config import ConfigError
+
+    try:
+        return launcher.up(
+            config=args.config,
+            rig=args.rig,
+            timing=args.timing,
+            restart=not args.no_restart,
+            only=args.only,
+            log_dir=args.log_dir,
+            status_every=args.status_every,
+            liveliness_grace=args.liveliness_grace,
+        )
+    except ConfigError as exc:
+        _error("up", str(exc))
+        return 2
+
+
+def _live_settings(args: argparse.Namespace) -> ZenohSettings:
+    """Client settings for ``get`` / ``sub``: ``--connect``, else the configuration's hub."""
+    from pendulab import launcher
+    from pendulab.bus import ZenohSettings
+
+    if args.connect:
+        if args.config is not None or args.rig is not None:
+            from pendulab.config import ConfigError
+
+            raise ConfigError("give --connect or --config/--rig, not both")
+        return ZenohSettings(mode="client", connect=tuple(args.connect))
+    _, cfg = launcher.load_config(args.config, args.rig)
+    return launcher.client_settings(cfg)
+
+
+def _open_live(command: str, args: argparse.Namespace) -> tuple[Any, str] | int:
+    """Check the key expression and the settings, then open a client session.
+
+    Returns the session and the key expression, or the exit status on failure: 2 for a
+    bad argument or configuration, 1 when the rig cannot be reached.
+    """
+    import zenoh
+    from pendulab.config import ConfigError
+    from pendulab.launcher import zenoh_error_text
+
+    try:
+        key = str(zenoh.KeyExpr(args.keyexpr))
+    except zenoh.ZError as exc:
+        _error(command, zenoh_error_text(exc))
+        return 2
+    try:
+        settings = _live_settings(args)
+        conf = settings.to_config()
+    except ConfigError as exc:
+        _error(command, str(exc))
+        return 2
+    except zenoh.ZError as exc:
+        _error(command, f"bad --connect endpoint: {zenoh_error_text(exc)}")
+        return 2
+    try:
+        session = zenoh.open(conf)
+    except zenoh.ZError as exc:
+        where = ", ".join(settings.connect)
+        _error(
+            command,
+            f"cannot reach the rig at {where} (is `pendulab up` running?): {zenoh_error_text(exc)}",
+        )
+        return 1
+    return session, key
+
+
+def sample_json(key: str, payload: bytes) -> str:
+    """One received payload as a JSON line: the decoded message with its key.
+
+    A payload that is not a valid pendulab message becomes
+    ``{"key": ..., "error": ..., "bytes": n}``.
+    """
+    from pendulab import messages
+
+    try:
+        header, body = messages.decode_any(payload)
+    except messages.MessageError as exc:
+        return json.dumps({"key": key, "error": str(exc), "bytes": len(payload)})
+    return json.dumps({"key": key, **messages.to_jsonable(header, body)})
+
+
+def _write_line(line: str) -> bool:
+    """Print and flush one line; ``False`` once the reader has gone (closed pipe)."""
+    try:
+        sys.stdout.write(line + "\n")
+        sys.stdout.flush()
+    except BrokenPipeError:
+        # Keep the interpreter from failing again when it flushes stdout at exit.
+        import os
+
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return False
+    return True
+
+
+def cmd_get(args: argparse.Namespace) -> int:
+    """Query the live rig and print every reply as a JSON line."""
+    if not args.timeout > 0:
+        _error("get", f"--timeout must be positive, got {args.timeout}")
+        return 2
+    opened = _open_live("get", args)
+    if isinstance(opened, int):
+        return opened
+    session, key = opened
+    replies = 0
+    with session:
+        for reply in session.get(key, timeout=args.timeout):
+            replies += 1
+            if reply.ok is not None:
+                line = sample_json(str(reply.ok.key_expr), reply.ok.payload.to_bytes())
+            else:
+                payload = reply.err.payload.to_bytes()
+                text = payload.decode("utf-8", errors="replace")[:200]
+                line = json.dumps(
+                    {"key": key, "error": f"query error: {text}", "bytes": len(payload)}
+                )
+            if not _write_line(line):
+                return 0
+    if replies == 0:
+        _error("get", f"no reply for {key} within {args.timeout:g} s")
+        return 1
+    return 0
+
+
+def cmd_sub(args: argparse.Namespace) -> int:
+    """Subscribe to the live rig and print every sample as a JSON line."""
+    if args.count is not None and args.count < 1:
+        _error("sub", f"--count must be at least 1, got {args.count}")
+        return 2
+    if args.duration is not None and not args.duration > 0:
+        _error("sub", f"--duration must be positive, got {args.duration}")
+        return 2
+    opened = _open_live("sub", args)
+    if isinstance(opened, int):
+        return opened
+    session, key = opened
+    samples: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=SUB_BACKLOG)
+    dropped = [0]
+    dropped_lock = threading.Lock()
+
+    def on_sample(sample: Any) -> None:
+        # Runs on a Zenoh thread: hand over and return; decoding happens in main.
+        item = (str(sample.key_expr), sample.payload.to_bytes())
+        try:
+            samples.put_nowait(item)
+        except queue.Full:
+            with dropped_lock:
+                dropped[0] += 1
+
+    printed = 0
+    deadline = time.monotonic() + args.duration if args.duration is not None else None
+    with session:
+        subscriber = session.declare_subscriber(key, on_sample)
+        try:
+            while args.count is None or printed < args.count:
+                wait = 0.5
+                if deadline is not None:
+                    wait = min(wait, deadline - time.monotonic())
+                    if wait <= 0:
+                        break
+                try:
+                    sample_key, payload = samples.get(timeout=wait)
+                except queue.Empty:
+                    continue
+                if not _write_line(sample_json(sample_key, payload)):
+                    return 0
+                printed += 1
+        except KeyboardInterrupt:
+            return 0
+        finally:
+            subscriber.undeclare()
+    if dropped[0]:
+        print(
+            f"pendulab sub: dropped {dropped[0]} samples (output slower than the rig)",
+            file=sys.stderr,
+        )
+    if args.count is not None and printed < args.count:
+        _error("sub", f"got {printed} of {args.count} samples in {args.duration:g} s")
+        return 1
+    return 0
+
+
+def _add_live_parsers(sub: Any) -> None:
+    up = sub.add_parser("up", help="start the rig's services, watch them, restart crashed ones")
+    up.add_argument(
+        "--rig",
+        choices=RIGS,
+        help="use deploy/<rig>-emulated.toml (default hbridge) unless --config",
+    )
+    up.add_argument("--config", help="deployment configuration (TOML)")
+    up.add_argument(
+        "--timing",
+        choices=("lockstep", "realtime"),
+        help="override the configuration's timing mode",
+    )
+    up.add_argument("--no-restart", action="store_true", help="leave a failed service down")
+    up.add_argument("--only", metavar="S1,S2", help="start only these of the config's services")
+    up.add_argument("--log-dir", help="where <service>.log goes (default <logger.directory>/logs)")
+    up.add_argument(
+        "--status-every",
+        type=float,
+        default=5.0,
+        metavar="S",
+        help="seconds between status lines (default 5)",
+    )
+    up.add_argument(
+        "--liveliness-grace",
+        type=float,
+        metavar="S",
+        help="restart a running service whose liveliness token is gone this long (default 3)",
+    )
+    up.set_defaults(func=cmd_up)
+
+    for name, helptext in (
+        ("get", "query a key expression of the live rig, print replies as JSON lines"),
+        ("sub", "subscribe to a key expression of the live rig, print samples as JSON lines"),
+    ):
+        p = sub.add_parser(name, help=helptext)
+        p.add_argument("keyexpr", help="e.g. 'pendulab/rig1/state' or 'pendulab/rig1/**'")
+        p.add_argument("--rig", choices=RIGS, help="use the rig's default configuration")
+        p.add_argument("--config", help="deployment configuration naming the hub")
+        p.add_argument(
+            "--connect",
+            action="append",
+            metavar="ENDPOINT",
+            help="hub endpoint, e.g. tcp/127.0.0.1:7447 (instead of a config)",
+        )
+        if name == "get":
+            p.add_argument(
+                "--timeout",
+                type=float,
+                default=2.0,
+                metavar="S",
+                help="longest wait for replies (default 2)",
+            )
+            p.set_defaults(func=cmd_get)
+        else:
+            p.add_argument("--count", type=int, metavar="N", help="stop after N samples")
+            p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+            p.set_defaults(func=cmd_sub)
+
+
+# ------------------------------------------------------------------- run files
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    """Write the run-file CSVs of a logged run (its MCAP files, in order)."""
+    from pendulab.runlog import RunLogError, export_csv
+
+    try:
+        result = export_csv(args.runs, args.csv)
+    except RunLogError as exc:
+        _error("export", str(exc))
+        return 2
+    except OSError as exc:
+        _error("export", f"cannot write to {args.csv}: {exc.strerror or exc}")
+        return 2
+    for text in result.warnings:
+        print(f"pendulab export: warning: {text}", file=sys.stderr)
+    for name, path in result.written.items():
+        print(f"{path}: {result.rows[name]} rows")
+    return 0
+
+
+def _add_export_parser(sub: Any) -> None:
+    export = sub.add_parser("export", help="write the CSVs of a logged run for identification")
+    export.add_argument(
+        "runs", nargs="+", metavar="RUN.mcap", help="the run's files in order (rotated parts)"
+    )
+    export.add_argument("--csv", required=True, metavar="DIR", help="directory for the CSVs")
+    export.set_defaults(func=cmd_export)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``pendulab`` command."""
     parser = argparse.ArgumentParser(
@@ -199,6 +497,9 @@ def build_parser() -> argparse.ArgumentParser:
     params = sub.add_parser("params", help="list shipped parameter sets or print one")
     params.add_argument("name", nargs="?", help="a shipped set or a parameter file")
     params.set_defaults(func=cmd_params)
+
+    _add_live_parsers(sub)
+    _add_export_parser(sub)
     return parser
 
 
@@ -213,6 +514,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ParameterError as exc:
         print(f"pendulab: error: {exc}", file=sys.stderr)
         return 2
+    if isinstance(result, int):
+        return result  # the live commands return their exit status
     if isinstance(result, dict):
         if args.json:
             json.dump(result, sys.stdout, indent=2)

@@ -32,6 +32,11 @@ from typing import Any
 from pendulab.bus import ZenohSettings
 from pendulab.keys import SERVICES, check_rig_id
 
+#: In lockstep the watchdogs wait on the other services' pace, not on a motor's: their
+#: limits are stretched by this factor so that a loaded machine's stalls (tens of ms
+#: here, occasionally over 100 ms) do not trip them, while a dead service still does.
+LOCKSTEP_TIMEOUT_SCALE = 100.0
+
 
 class ConfigError(ValueError):
     """A configuration file or option is wrong; the message names the key."""
@@ -65,6 +70,9 @@ class AcquisitionConfig:
     start_y: float = -0.05
     #: Initial pendulum angle [deg] (0 hanging).
     start_angle_deg: float = 0.0
+    #: Start with the operator's hand holding the pendulum at its start angle (until a
+    #: "release" disturbance): how an inverted run begins on the real rig.
+    hold_pendulum: bool = False
     #: Limit-switch detection delay (seed 000 sec. 6.5) [ms].
     switch_delay_ms: float = 1.0
     seed: int = 0
@@ -125,6 +133,11 @@ class RigConfig:
         from pendulab.params import default_set
 
         return self.params or default_set(self.rig)
+
+    @property
+    def timeout_scale(self) -> float:
+        """Factor applied to every watchdog limit (1 in real time)."""
+        return LOCKSTEP_TIMEOUT_SCALE if self.timing.mode == "lockstep" else 1.0
 
     @property
     def control_period(self) -> float:

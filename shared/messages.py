@@ -357,7 +357,9 @@ class OperatorDisturbance(Message):
     """In emulation: apply a disturbance such as the tap of seed 001 sec. 1.2."""
 
     TYPE: ClassVar[str] = "operator.disturbance"
-    kind: str = _str(("tap",))
+    #: "tap" (seed 001 sec. 1.2), or the operator's hand: "hold" the pendulum where it
+    #: is (as one holds it upright before pressing Inverted) and "release" it.
+    kind: str = _str(("tap", "hold", "release"))
     scale: float = _float(-10.0, 10.0, optional=True, default=1.0)
 
 

@@ -300,12 +300,15 @@ class CartZeroing:
     def _pendulum_phase(self, m: CartMeasurement, hx: float, hy: float) -> np.ndarray:
         window = self._pendulum
         window.append((m.t, m.pendulum_angle, m.pendulum_speed))
-        while window and m.t - window[0][0] > self.still_time:
+        # Keep just enough history to span the still time.
+        while len(window) > 1 and m.t - window[1][0] >= self.still_time:
             window.popleft()
         angles = np.array([a for _, a, _ in window])
-        speeds = np.array([s for _, _, s in window])
-        spanned = window and m.t - window[0][0] >= self.still_time - 1e-9
-        if spanned and np.ptp(angles) < math.radians(0.5) and np.max(np.abs(speeds)) < 0.05:
+        spanned = m.t - window[0][0] >= self.still_time
+        # Still means the angle stayed within half a degree for the whole window: a
+        # speed threshold would be defeated by a shaft resting on an encoder edge,
+        # whose one-count flicker reads as bursts of speed.
+        if spanned and np.ptp(angles) < math.radians(0.5):
             self.result = ZeroingResult(
                 origin=(hx, hy),
                 axis_lengths=(

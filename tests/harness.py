@@ -131,6 +131,13 @@ class RigProcesses:
             )
         if wait:
             self.wait_alive(names or self.services)
+            if "supervisor" in (names or self.services) and "estimator" in self.procs:
+                # Ready for operator commands once the supervisor has seen a state.
+                self.wait_for(
+                    lambda: (st := self.status()) is not None and st.tick >= 0,
+                    30,
+                    "the supervisor's first state",
+                )
 
     def wait_alive(self, names: Iterable[str], timeout: float = 60.0) -> None:
         names = set(names)
@@ -184,16 +191,26 @@ class RigProcesses:
         self._subs.append(self.session.declare_subscriber(key, rec))
         return rec
 
-    def put(self, key: str, body: m.Message) -> None:
+    def _publisher(self, key: str) -> Any:
+        """A publisher on ``key`` that some subscriber already matches.
+
+        A put from a publisher that Zenoh has not yet routed to the subscriber is lost;
+        waiting for the match makes the first operator command count.
+        """
         if key not in self._pubs:
-            self._pubs[key] = self.session.declare_publisher(key)
+            pub = self.session.declare_publisher(key)
+            deadline = time.monotonic() + 10.0
+            while not pub.matching_status.matching and time.monotonic() < deadline:
+                time.sleep(0.02)
+            self._pubs[key] = pub
+        return self._pubs[key]
+
+    def put(self, key: str, body: m.Message) -> None:
         self._seq += 1
-        self._pubs[key].put(m.encode(body, seq=self._seq, src="test-operator"))
+        self._publisher(key).put(m.encode(body, seq=self._seq, src="test-operator"))
 
     def put_raw(self, key: str, payload: bytes) -> None:
-        if key not in self._pubs:
-            self._pubs[key] = self.session.declare_publisher(key)
-        self._pubs[key].put(payload)
+        self._publisher(key).put(payload)
 
     def operator(self, command: str, body: m.Message) -> None:
         self.put(self.keys.operator(command), body)

@@ -1,0 +1,260 @@
+"""The rig as independent services: real processes, real Zenoh on loopback, lockstep.
+
+Each test starts the services it needs with tests/harness.py and talks to them as a
+user's client would: operator commands on the operator keys, state by subscription and
+query. Lockstep timing makes the runs deterministic in simulated time whatever the
+machine's load.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+from harness import CORE, RigProcesses
+from pendulab import messages as m
+
+TRAVEL = (0.50, 0.40)  # the emulated rig's default carriage travel [m]
+
+
+def prezeroed(
+    tmp: Path, start: tuple[float, float], angle_deg: float, *, held: bool = False
+) -> str:
+    """A supervisor state file as zeroing leaves it, for a rig that powered up here.
+
+    The encoders read zero at power-up, so the rig's centre is at minus the start
+    position and the hanging pendulum at minus the start angle. The supervisor
+    restores it latched, as after any restart.
+    """
+    saved = {
+        "mode": "idle",
+        "zeroing_speed_rpm": 150.0,
+        "setpoint": [0.0, 0.0],
+        "epoch": None,
+        "zeroing": {
+            "origin": [-start[0], -start[1]],
+            "axis_lengths": list(TRAVEL),
+            "pendulum_zero": -math.radians(angle_deg),
+        },
+    }
+    (tmp / "supervisor-state.json").write_text(json.dumps(saved))
+    return (
+        f"[acquisition]\nstart_x = {start[0]}\nstart_y = {start[1]}\n"
+        f"start_angle_deg = {angle_deg}\nhold_pendulum = {str(held).lower()}\n"
+    )
+
+
+def rearm_and_enter(rig: RigProcesses, mode: str) -> None:
+    rig.wait_for(lambda: rig.status() is not None, 30, "supervisor status")
+    rig.operator("rearm", m.OperatorRearm())
+    rig.wait_for(lambda: rig.status().armed, 10, "re-armed")
+    rig.operator("mode", m.OperatorMode(mode=mode))
+    rig.wait_for(lambda: rig.status().mode == mode, 10, f"mode {mode}")
+
+
+def wait_sim_time(
+    states, duration: float, timeout: float, after: float = -math.inf
+) -> list[tuple[float, m.State]]:
+    """Collect (sim_t, state) arriving after ``after`` until ``duration`` sim-seconds passed."""
+    deadline = time.monotonic() + timeout
+    start = None
+    while time.monotonic() < deadline:
+        with states.lock:
+            items = [(h.sim_t, b) for h, b, arrived in states.items if arrived > after]
+        if items:
+            start = items[0][0] if start is None else start
+            if items[-1][0] - start >= duration:
+                return [(t, s) for t, s in items if t >= start]
+        time.sleep(0.1)
+    raise AssertionError(f"{duration} s of simulated time did not pass in {timeout} s")
+
+
+def test_cart_zeroing_finds_both_axis_lengths_and_ends_centred(tmp_path: Path) -> None:
+    with RigProcesses(tmp_path, services=("acquisition", "estimator", "supervisor")) as rig:
+        rig.start()
+        rig.operator("zeroing_speed", m.OperatorZeroingSpeed(rpm=150.0))
+        rig.operator("mode", m.OperatorMode(mode="zeroing"))
+        rig.wait_for(lambda: rig.status().mode == "zeroing", 10, "zeroing to start")
+        rig.wait_for(lambda: rig.status().zeroed, 150, "zeroing to finish")
+        status = rig.status()
+        assert status.armed and status.mode == "idle", status.fault
+        assert status.axis_lengths[0] == pytest.approx(TRAVEL[0], rel=0.01)
+        assert status.axis_lengths[1] == pytest.approx(TRAVEL[1], rel=0.01)
+        # The carriage powered up at (0.07, -0.05) from the centre (config defaults):
+        assert status.origin == pytest.approx((-0.07, 0.05), abs=2e-3)
+        rig.wait_for(lambda: rig.get(rig.keys.state, m.State).zeroed, 5, "zeroed state")
+        state = rig.get(rig.keys.state, m.State)
+        assert abs(state.x[3]) < 2e-3 and abs(state.x[4]) < 2e-3  # ends centred
+        assert abs(state.x[5]) < math.radians(0.5)  # pendulum zero at hanging
+
+
+def test_soft_limit_stops_a_controller_driving_into_a_wall(tmp_path: Path) -> None:
+    """A rogue controller asks for +X forever; the supervisor's soft limit stops it."""
+    extra = prezeroed(tmp_path, (0.0, 0.0), 0.0)
+    services = ("acquisition", "estimator", "supervisor")
+    with RigProcesses(tmp_path, services=services, extra_config=extra) as rig:
+        rig.start()
+        push = {"u": (-12.0, 12.0)}  # Table 6.4.2: motor 1 back, motor 2 forward = +X
+        request_pub = rig.session.declare_publisher(rig.keys.request)
+        seq = [0]
+
+        def answer(sample) -> None:  # the "controller": one request per state
+            _, state = m.decode(sample.payload.to_bytes(), m.State)
+            seq[0] += 1
+            body = m.Request(tick=state.tick, u=push["u"], mode="simple")
+            request_pub.put(m.encode(body, seq=seq[0], src="rogue"))
+
+        sub = rig.session.declare_subscriber(rig.keys.state, answer)
+        states = rig.record(rig.keys.state, m.State)
+        actuators = rig.record(rig.keys.actuator, m.Actuator)
+        try:
+            rearm_and_enter(rig, "simple")
+            wait_sim_time(states, 3.0, 60)
+            status = rig.status()
+            assert status.armed, status.fault  # stopped by the soft limit, not a fault
+            assert "+x" in status.soft_limits
+            x_at_limit = states.last().x[3]
+            half, soft = TRAVEL[0] / 2, TRAVEL[0] / 2 * (1 - 2 * 0.05)
+            assert soft - 0.03 < x_at_limit < half  # at the soft limit, short of the switch
+            assert not any(s > 0.5 for s in states.last().switches)
+            limited = [a for a in actuators.since(0) if a.reason.startswith("soft limit")]
+            assert limited, "no command was limited"
+            push["u"] = (12.0, -12.0)  # and back in
+            t0 = time.monotonic()
+            rig.wait_for(
+                lambda: states.last().x[3] < x_at_limit - 0.05, 60, "the carriage to drive back"
+            )
+            assert rig.status().armed
+            assert time.monotonic() > t0
+        finally:
+            sub.undeclare()
+            request_pub.undeclare()
+
+
+@pytest.mark.parametrize(
+    ("mode", "angle_deg", "target_deg", "band_deg"),
+    [("simple", 25.0, 0.0, 1.0), ("inverted", 185.0, 180.0, 2.0)],
+)
+def test_hbridge_regulation_through_the_services(
+    tmp_path: Path, mode: str, angle_deg: float, target_deg: float, band_deg: float
+) -> None:
+    extra = prezeroed(tmp_path, (0.0, 0.0), angle_deg, held=mode == "inverted")
+    with RigProcesses(tmp_path, extra_config=extra) as rig:
+        rig.start()
+        states = rig.record(rig.keys.state, m.State)
+        actuators = rig.record(rig.keys.actuator, m.Actuator)
+        rearm_and_enter(rig, mode)
+        # The operator lets go of the pendulum (held upright until the mode is on).
+        released = time.monotonic()
+        rig.operator("disturbance", m.OperatorDisturbance(kind="release"))
+        run = wait_sim_time(states, 5.0, 120, after=released)
+        t0 = run[0][0]
+        error = np.array(
+            [
+                math.degrees(math.remainder(s.x[5] - math.radians(target_deg), 2 * math.pi))
+                for _, s in run
+            ]
+        )
+        t = np.array([t for t, _ in run]) - t0
+        assert rig.status().armed and rig.status().mode == mode, rig.status().fault
+        assert np.max(np.abs(error[t > 2.0])) < band_deg
+        peak = max(max(abs(u) for u in a.u) for a in actuators.since(0))
+        assert 0.0 < peak <= 24.4
+
+
+def test_furuta_swings_up_within_20_s_and_holds_10_s(tmp_path: Path) -> None:
+    with RigProcesses(tmp_path, rig="furuta") as rig:
+        rig.start()
+        states = rig.record(rig.keys.state, m.State)
+        rig.wait_for(lambda: rig.status() is not None, 30, "status")
+        rig.operator("mode", m.OperatorMode(mode="zeroing"))  # marks the arm where it is
+        rig.wait_for(lambda: rig.status().zeroed, 10, "Furuta zeroing")
+        rig.operator("mode", m.OperatorMode(mode="swingup"))
+        rig.wait_for(lambda: rig.status().mode == "swingup", 10, "swing-up mode")
+        run = wait_sim_time(states, 32.0, 240)
+        t = np.array([ts for ts, _ in run]) - run[0][0]
+        off = np.array([abs(math.remainder(s.x[1] - math.pi, 2 * math.pi)) for _, s in run])
+        up = off < math.radians(10.0)
+        # Caught: the first moment from which the pendulum stays within 10 degrees of
+        # upright for 10 s (a swing merely passing through the zone does not count).
+        caught = None
+        for i in np.flatnonzero(up):
+            window = (t >= t[i]) & (t <= t[i] + 10.0)
+            if t[-1] >= t[i] + 10.0 and np.all(up[window]):
+                caught = t[i]
+                break
+        assert caught is not None, f"never held 10 s; closest {np.degrees(off.min()):.1f} deg"
+        assert caught <= 20.0  # seed 001 sec. 1.2: up within 20 s, held at least 10 s
+        assert rig.status().armed, rig.status().fault
+
+
+def test_killed_controller_zeroes_the_motors_latched_until_rearm(tmp_path: Path) -> None:
+    extra = prezeroed(tmp_path, (0.0, 0.0), 185.0, held=True)
+    with RigProcesses(tmp_path, extra_config=extra) as rig:
+        rig.start()
+        actuators = rig.record(rig.keys.actuator, m.Actuator)
+        requests = rig.record(rig.keys.request, m.Request)
+        rearm_and_enter(rig, "inverted")
+        rig.operator("disturbance", m.OperatorDisturbance(kind="release"))
+        time.sleep(2.0)
+        assert rig.status().mode == "inverted"
+        rig.kill("controller")
+        rig.wait_for(lambda: not rig.status().armed, 30, "the fault to latch")
+        last_request = requests.last().tick
+        after = [a for a in actuators.since(0) if a.tick > last_request]
+        # Zero from the first tick without a request, and latched within three ticks.
+        assert all(all(u == 0.0 for u in a.u) for a in after)
+        assert any(not a.armed for a in after[:3])
+        assert "controller silent" in rig.status().fault
+        rig.start("controller")  # as the launcher would
+        time.sleep(1.0)
+        recent = actuators.since(time.monotonic() - 0.5)
+        assert recent and all(all(u == 0.0 for u in a.u) for a in recent)  # nothing moves
+        assert rig.status().mode == "fault"
+        rig.operator("rearm", m.OperatorRearm())
+        rig.wait_for(lambda: rig.status().armed, 10, "re-arm")
+        assert rig.status().mode == "idle"  # re-arm returns to idle, not to balancing
+
+
+def test_bad_messages_on_every_key_are_dropped_and_counted(tmp_path: Path) -> None:
+    with RigProcesses(tmp_path) as rig:
+        rig.start()
+        k = rig.keys
+        bad = [
+            b"\x00\xff garbage",
+            msgpack.packb({"v": 99, "type": "state"}),
+            msgpack.packb([1, 2, 3]),
+            b"x" * (m.MAX_PAYLOAD_BYTES + 10),
+            m.encode(m.OperatorRearm(), seq=1, src="x"),  # wrong type for most keys
+            msgpack.packb({"v": 1, "type": "request", "seq": 1, "t": 0.0, "sim_t": None,
+                           "src": "x", "tick": 1, "u": [float("inf"), 0.0], "mode": "idle"}),
+        ]  # fmt: skip
+        keys = [
+            k.sensors, k.state, k.request, k.actuator, k.status,
+            *(k.operator(c) for c in ("mode", "zeroing_speed", "setpoint", "estop", "rearm",
+                                      "disturbance")),
+        ]  # fmt: skip
+        before = {s: rig.health(s) for s in CORE}
+        for _ in range(20):
+            for key in keys:
+                for payload in bad:
+                    rig.put_raw(key, payload)
+        time.sleep(2.0)
+        for name, proc in rig.procs.items():
+            assert proc.poll() is None, f"{name} died:\n{rig.log(name)}"
+        after = {s: rig.health(s) for s in CORE}
+        for name in CORE:
+            dropped_before = sum(before[name].dropped.values())
+            dropped_after = sum(after[name].dropped.values())
+            assert dropped_after > dropped_before, (name, after[name].dropped)
+        # The rig still runs: the state keeps coming and the supervisor is armed.
+        tick = rig.get(k.state, m.State).tick
+        rig.wait_for(lambda: rig.get(k.state, m.State).tick > tick + 100, 20, "ticks to go on")
+        assert rig.status().armed
+        for kind in ("decode", "schema", "size", "type"):
+            assert any(kind in after[s].dropped for s in CORE), kind
