@@ -391,9 +391,19 @@ def resolve_config_path(config: str | None, rig: str | None) -> Path:
 
 
 def load_config(config: str | None, rig: str | None) -> tuple[Path, RigConfig]:
-    """Resolve and load the deployment configuration (see :func:`resolve_config_path`)."""
+    """Resolve and load the deployment configuration (see :func:`resolve_config_path`).
+
+    Raises
+    ------
+    ConfigError
+        As :func:`resolve_config_path` and :func:`pendulab.config.load`, or when both
+        are given and the file configures another rig than ``rig``.
+    """
     path = resolve_config_path(config, rig)
-    return path, config_mod.load(path)
+    cfg = config_mod.load(path)
+    if config is not None and rig is not None and cfg.rig != rig:
+        raise ConfigError(f"{config} configures the {cfg.rig} rig, not {rig}")
+    return path, cfg
 
 
 def service_module(name: str) -> str:
@@ -567,6 +577,8 @@ class Launcher:
         # the loop through this queue as (kind, service, value, payload).
         self._events: queue.SimpleQueue[tuple[str, str, bool, bytes]] = queue.SimpleQueue()
         self._signals = 0
+        self._signal_name = ""
+        self._quiet = False
         self._strangers: set[str] = set()
         self._session: zenoh.Session | None = None
 
@@ -574,7 +586,17 @@ class Launcher:
 
     def say(self, text: str) -> None:
         """Write one time-stamped line."""
-        print(f"{time.strftime('%H:%M:%S')} {text}", file=self.out, flush=True)
+        self._write(f"{time.strftime('%H:%M:%S')} {text}")
+
+    def _write(self, line: str) -> None:
+        if self._quiet:
+            return
+        try:
+            print(line, file=self.out, flush=True)
+        except (OSError, ValueError):
+            # The reader went away (closed pipe or terminal): carry on silently, above
+            # all through the shutdown, which must still stop every service.
+            self._quiet = True
 
     def log_path(self, name: str) -> Path:
         """The log file of a service."""
@@ -603,10 +625,13 @@ class Launcher:
         try:
             with session:
                 self._session = session
+                # Two acquisitions on one rig would fight over the hardware: refuse to
+                # start a service that something else already runs.
                 already = alive_services(session, self.keys.alive_all, timeout=0.5)
-                if already:
+                clash = sorted(already & set(self.records))
+                if clash:
                     print(
-                        f"pendulab up: error: {', '.join(sorted(already))} already alive on "
+                        f"pendulab up: error: {', '.join(clash)} already alive on "
                         f"{self.keys.prefix}: another launcher or stray services run",
                         file=sys.stderr,
                     )
@@ -643,8 +668,9 @@ class Launcher:
         self.say(f"service logs in {self.log_dir}/<service>.log")
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
-        # Runs between bytecodes of the main thread: only count; the loop acts on it.
+        # Runs between bytecodes of the main thread: only note it; the loop acts on it.
         self._signals += 1
+        self._signal_name = signal.Signals(signum).name
 
     def _on_token(self, sample: zenoh.Sample) -> None:
         name = str(sample.key_expr).rsplit("/", 1)[-1]
@@ -674,7 +700,7 @@ class Launcher:
         alive = sum(r.phase is Phase.ALIVE for r in self.records.values())
         self.say(f"status: {alive}/{len(self.records)} alive")
         for line in format_status(self.records.values(), now):
-            print(f"  {line}", file=self.out, flush=True)
+            self._write(f"  {line}")
 
     # -- events --------------------------------------------------------------------------
 
@@ -752,13 +778,14 @@ class Launcher:
 
     def _start(self, record: ServiceRecord, now: float) -> None:
         name = record.name
-        self.log_dir.mkdir(parents=True, exist_ok=True)
         cmd = child_command(name, self.config_path, self.timing)
-        log = open(self.log_path(name), "ab")  # noqa: SIM115 - closed when the child is reaped
-        stamp = time.strftime("%Y-%m-%d %H:%M:%S")
-        log.write(f"--- {stamp} pendulab up: {' '.join(cmd)}\n".encode())
-        log.flush()
+        log: IO[bytes] | None = None
         try:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+            log = open(self.log_path(name), "ab")  # noqa: SIM115 - closed when reaped
+            stamp = time.strftime("%Y-%m-%d %H:%M:%S")
+            log.write(f"--- {stamp} pendulab up: {' '.join(cmd)}\n".encode())
+            log.flush()
             process = subprocess.Popen(
                 cmd,
                 stdin=subprocess.DEVNULL,
@@ -770,10 +797,13 @@ class Launcher:
                 start_new_session=True,
             )
         except OSError as exc:
-            log.close()
-            record.exited(None, now)
-            self.say(f"{name}: could not be started ({exc})")
+            if log is not None:
+                log.close()
+            delay = record.exited(None, now)
+            retry = "" if delay is None else f"; retrying in {delay:.1f} s"
+            self.say(f"{name}: could not be started ({exc}){retry}")
             return
+        assert log is not None  # opened before Popen, which succeeded
         self._children[name] = _Child(process, log)
         first = record.starts == 0
         record.started(process.pid, now)
@@ -801,8 +831,8 @@ class Launcher:
         """SIGTERM every child, wait up to the stop timeout, SIGKILL what remains."""
         running = {n: c for n, c in self._children.items() if c.process.poll() is None}
         if running:
-            reason = "on signal" if self._signals else "on exit"
-            self.say(f"stopping {len(running)} service(s) {reason}: SIGTERM")
+            cause = self._signal_name or "launcher exiting"
+            self.say(f"{cause}: stopping {len(running)} service(s) with SIGTERM")
         for name in running:
             self._signal_child(name, signal.SIGTERM)
         stop_timeout = self.timeouts.stop_timeout

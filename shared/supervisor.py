@@ -337,10 +337,16 @@ class SafetySettings:
         Soft-limit margin as a fraction of each axis length (sec. 6.4: 5 %).
     state_timeout, request_timeout : float
         Watchdogs on state freshness and on the controller's request [s].
-    max_missed_requests : int
-        Consecutive ticks without the controller's request before the fault latches;
-        each missed tick already outputs zero, so one scheduling hiccup costs one zero
-        tick instead of a trip, and a dead controller trips within this many ticks.
+    max_request_age : int
+        Oldest controller request still applied, in ticks behind the latest state. In
+        real time the request for a tick may arrive after the next state (the four-hop
+        loop takes about as long as a period here); holding the last request for a
+        tick or two is the computation delay of any digital controller. Older than
+        that, the controller is silent: the fault latches and the output is zero, so a
+        dead controller means 0 V within ``max_request_age + 1`` ticks.
+    mode_entry_grace : int
+        Ticks after entering a mode during which a missing request gives zero output
+        instead of a fault (the controller learns the mode from the status message).
     balance_window : float
         In ``inverted`` the pendulum must stay within this of upright [rad]; beyond it
         the balance has failed and the rig is stopped (fault) before it thrashes on a
@@ -356,7 +362,8 @@ class SafetySettings:
     request_timeout: float = 0.003
     balance_window: float = math.radians(30.0)
     catch_window: float = math.radians(10.0)
-    max_missed_requests: int = 3
+    max_request_age: int = 2
+    mode_entry_grace: int = 100
 
 
 @dataclass
@@ -387,8 +394,8 @@ class Supervisor:
     tick: int = -1
     epoch: int | None = None
     changes: int = 0
-    missed_requests: int = 0
     late_requests: int = 0
+    _mode_tick: int = -(10**9)
     _rearm_tick: int = -(10**9)
     _procedure: CartZeroing | None = None
     _limits: SoftLimits | None = None
@@ -456,6 +463,7 @@ class Supervisor:
 
     def _enter(self, mode: str) -> None:
         self.mode = mode
+        self._mode_tick = self.tick
         if mode != "idle":
             self.last_mode = mode
         self._procedure = None
@@ -489,7 +497,6 @@ class Supervisor:
 
     def rearm(self) -> None:
         """Clear a latched fault; the rig stays idle until a mode is chosen."""
-        self.missed_requests = 0
         self._rearm_tick = self.tick
         self.armed = True
         self.fault = ""
@@ -552,6 +559,15 @@ class Supervisor:
         r = self.request
         return r is not None and r.tick == self.tick and r.mode == self.mode
 
+    def usable_request(self) -> bool:
+        """A request in the present mode at most ``max_request_age`` ticks old is here."""
+        r = self.request
+        return (
+            r is not None
+            and r.mode == self.mode
+            and 0 <= self.tick - r.tick <= self.settings.max_request_age
+        )
+
     def check_timeouts(self, now: float) -> None:
         """Trip on a stale state while moving (call it periodically)."""
         moving = self.armed and self.mode not in ("idle", "fault")
@@ -581,18 +597,19 @@ class Supervisor:
             u = self._zeroing_step(now)
             reason = "zeroing" if self.armed else f"fault: {self.fault}"
             return np.clip(u, -self.settings.command_limit, self.settings.command_limit), reason
-        if not self.has_request():
-            self.missed_requests += 1
-            self.late_requests += 1
-            if self.missed_requests >= self.settings.max_missed_requests:
-                self.trip(
-                    f"controller silent: no {self.mode} request for "
-                    f"{self.missed_requests} ticks (last tick {self.tick})"
-                )
-                return zero, f"fault: {self.fault}"
-            return zero, "request late: zero this tick"
-        self.missed_requests = 0
+        if not self.usable_request():
+            if self.tick - self._mode_tick <= self.settings.mode_entry_grace and (
+                self.request is None or self.request.mode != self.mode
+            ):
+                return zero, "waiting for the controller to take the mode"
+            last = "none" if self.request is None else str(self.request.tick)
+            self.trip(
+                f"controller silent: no {self.mode} request since tick {last} (now {self.tick})"
+            )
+            return zero, f"fault: {self.fault}"
         assert self.request is not None
+        if not self.has_request():
+            self.late_requests += 1
         u = np.asarray(self.request.u, dtype=float)
         if u.size != n:
             self.trip(f"controller sent {u.size} commands, the {self.settings.rig} rig has {n}")

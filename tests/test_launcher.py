@@ -279,6 +279,7 @@ def test_child_command_runs_the_service_module_with_the_absolute_config() -> Non
         ["up", "--config", "/nonexistent/rig.toml"],
         ["up", "--only", "no_such_service"],
         ["up", "--status-every", "0"],
+        ["up", "--rig", "furuta", "--config", str(ROOT / "deploy" / "hbridge-emulated.toml")],
     ],
 )
 def test_up_with_a_bad_argument_is_one_line_and_status_2(
@@ -566,8 +567,21 @@ def test_a_hung_service_is_replaced_after_its_liveliness_lapses(
     assert f"terminating pid {old}" in run.output()
 
 
-def test_only_starts_the_named_services(launch: Callable[..., LauncherRun]) -> None:
+def test_only_starts_the_named_services_and_a_second_launcher_is_refused(
+    launch: Callable[..., LauncherRun],
+) -> None:
     run = launch("--only", "acquisition,estimator")
     run.wait_alive(["acquisition", "estimator"])
     assert set(run.children()) == {"acquisition", "estimator"}
+    assert run.alive() == {"acquisition", "estimator"}
+    # A second launcher on the same configuration cannot take the hub, and says why.
+    second = subprocess.run(
+        [*pendulab_command(), "up", "--config", str(run.config), "--only", "acquisition"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=run.directory,
+    )
+    assert second.returncode == 1
+    assert "another `pendulab up` running" in second.stderr
     assert run.alive() == {"acquisition", "estimator"}

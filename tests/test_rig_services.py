@@ -206,10 +206,14 @@ def test_killed_controller_zeroes_the_motors_latched_until_rearm(tmp_path: Path)
         rig.kill("controller")
         rig.wait_for(lambda: not rig.status().armed, 30, "the fault to latch")
         last_request = requests.last().tick
-        after = [a for a in actuators.since(0) if a.tick > last_request]
-        # Zero from the first tick without a request, and latched within three ticks.
-        assert all(all(u == 0.0 for u in a.u) for a in after)
-        assert any(not a.armed for a in after[:3])
+        after = sorted(
+            (a for a in actuators.since(0) if a.tick > last_request), key=lambda a: a.tick
+        )
+        # The last request holds for at most two ticks (max_request_age); from the third
+        # tick on the output is 0 V and the fault is latched.
+        assert after and after[0].tick <= last_request + 3
+        zeroed = [a for a in after if a.tick >= last_request + 3]
+        assert zeroed and all(all(u == 0.0 for u in a.u) and not a.armed for a in zeroed)
         assert "controller silent" in rig.status().fault
         rig.start("controller")  # as the launcher would
         time.sleep(1.0)

@@ -177,13 +177,15 @@ def test_estop_latches_until_rearm(zeroed_bench: Bench) -> None:
 def test_silent_controller_trips_and_stale_state_trips(zeroed_bench: Bench) -> None:
     b = zeroed_bench
     assert b.sup.request_mode("simple")
-    u = b.step(None)  # no request for this tick: zero, not yet a fault
+    u = b.step(None)  # the controller has not taken the mode yet: zero, no fault
     assert np.all(u == 0) and b.sup.armed
-    b.step(np.zeros(2))  # a request again: the count starts over
-    assert b.sup.missed_requests == 0
-    for _ in range(3):
-        u = b.step(None)
-    assert np.all(u == 0) and "controller silent" in b.sup.fault  # within three ticks
+    b.step(np.array([1.0, -1.0]))  # a request for this tick
+    held = b.step(None)  # late by a tick: the last request holds (computation delay)
+    np.testing.assert_allclose(held, [1.0, -1.0])
+    assert b.sup.late_requests >= 1 and b.sup.armed
+    b.step(None)
+    u = b.step(None)  # three ticks without a request: zero and latched
+    assert np.all(u == 0) and "controller silent" in b.sup.fault
     b.sup.rearm()
     assert b.sup.request_mode("simple")
     b.sup.check_timeouts(b.now + 0.05)
@@ -194,10 +196,12 @@ def test_silent_controller_trips_and_stale_state_trips(zeroed_bench: Bench) -> N
 def test_a_request_for_another_mode_or_tick_is_not_used(zeroed_bench: Bench) -> None:
     b = zeroed_bench
     assert b.sup.request_mode("simple")
-    b.sup.on_request(Request(tick=b.tick - 5, u=(3.0, 3.0), mode="simple"))
-    assert not b.sup.has_request()
+    b.sup.on_request(Request(tick=b.sup.tick - 5, u=(3.0, 3.0), mode="simple"))
+    assert not b.sup.has_request() and not b.sup.usable_request()
     b.sup.on_request(Request(tick=b.sup.tick, u=(3.0, 3.0), mode="inverted"))
-    assert not b.sup.has_request()
+    assert not b.sup.has_request() and not b.sup.usable_request()
+    b.sup.on_request(Request(tick=b.sup.tick + 1, u=(3.0, 3.0), mode="simple"))
+    assert not b.sup.usable_request()  # from the future: not for this tick
     b.sup.request_mode("idle")
 
 
