@@ -37,7 +37,10 @@ import sys, time, threading, json, zenoh
 from pendulab.bus import ZenohSettings
 idx, n, seconds, port = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), sys.argv[4]
 hub = f"tcp/127.0.0.1:{port}"
-s = ZenohSettings(listen=(hub,)) if idx == 0 else ZenohSettings(connect=(hub,), listen=("tcp/127.0.0.1:0",))
+if idx == 0:
+    s = ZenohSettings(listen=(hub,))
+else:
+    s = ZenohSettings(connect=(hub,), listen=("tcp/127.0.0.1:0",))
 with zenoh.open(s.to_config()) as session:
     pub = session.declare_publisher(f"ring/{(idx + 1) % n}", express=True)
     if idx == 0:
@@ -55,7 +58,8 @@ with zenoh.open(s.to_config()) as session:
                 lat.append(time.monotonic() - t0)
         print(json.dumps(lat))
     else:
-        sub = session.declare_subscriber(f"ring/{idx}", lambda sample: pub.put(sample.payload.to_bytes()))
+        echo = lambda sample: pub.put(sample.payload.to_bytes())  # noqa: E731
+        sub = session.declare_subscriber(f"ring/{idx}", echo)
         time.sleep(seconds + 5.0)
 """
 
