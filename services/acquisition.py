@@ -99,6 +99,7 @@ class HBridgeBackend:
     n_inputs: int = 2
     tick: int = -1
     held_angle: float | None = None
+    push: float = 0.0  # the hand's torque towards a stop [N m]
 
     @property
     def control_period(self) -> float:
@@ -109,6 +110,9 @@ class HBridgeBackend:
         return self.rig_model.emulator.t
 
     def step(self, command: np.ndarray) -> Sensors:
+        if self.push:
+            impulse = self.push * self.control_period
+            self.rig_model.apply_impulse(np.array([0.0, 0.0, impulse]))
         frame, switches = self.rig_model.step(command)
         if self.held_angle is not None:  # the operator's hand keeps the pendulum still
             z = self.rig_model.emulator.state
@@ -125,14 +129,18 @@ class HBridgeBackend:
         )
 
     def disturb(self, kind: str, scale: float) -> None:
+        p = self.rig_model.params
         if kind == "hold":
             self.held_angle = float(self.rig_model.emulator.state[5])
         elif kind == "release":
+            self.held_angle, self.push = None, 0.0
+        elif kind in ("push_low", "push_high"):
+            # Twice the pendulum's largest gravity torque: it reaches and stays on the stop.
             self.held_angle = None
+            self.push = (-2.0 if kind == "push_low" else 2.0) * p.m_p * p.g * p.l_p
         elif kind == "tap":
             # The tap of seed 001 sec. 1.2 (5 g on a 15 cm thread from 30 degrees,
             # 4.3e-3 N s: see furuta_control.tap_impulse), here struck on the bob at l_p.
-            p = self.rig_model.params
             self.rig_model.apply_impulse(np.array([0.0, 0.0, scale * TAP_IMPULSE * p.l_p]))
 
 

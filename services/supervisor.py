@@ -76,6 +76,7 @@ def make_supervisor(rt: Runtime) -> Supervisor:
         soft_margin=sc.soft_margin,
         state_timeout=scale * sc.state_timeout_ms / 1e3,
         request_timeout=scale * sc.request_timeout_ms / 1e3,
+        pendulum_zeroing=sc.pendulum_zeroing,
     )
     sup = Supervisor(settings, p, zeroing_speed_rpm=sc.zeroing_speed_rpm)
     path = state_file(rt)

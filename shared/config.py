@@ -90,6 +90,9 @@ class SupervisorConfig:
     state_timeout_ms: float = 5.0
     #: Longest wait for the controller's request after a state [ms].
     request_timeout_ms: float = 3.0
+    #: Pendulum zeroing: "rest" (mark the still hanging position) or "stops" (sec. 6.3:
+    #: the operator turns the pendulum onto its -45 and +225 degree stops).
+    pendulum_zeroing: str = "rest"
     #: Where zeroing results and the mode survive a restart ("" = beside the config).
     state_file: str = ""
 
@@ -207,6 +210,8 @@ def _validate(cfg: RigConfig) -> RigConfig:
         raise ConfigError(f"{where}: timing.mode must be 'realtime' or 'lockstep'")
     if not 1.0 <= cfg.timing.rate_hz <= 20_000.0:
         raise ConfigError(f"{where}: timing.rate_hz must be in [1, 20000]")
+    if cfg.supervisor.pendulum_zeroing not in ("rest", "stops"):
+        raise ConfigError(f"{where}: supervisor.pendulum_zeroing must be 'rest' or 'stops'")
     if cfg.acquisition.backend not in ("emulated", "daq"):
         raise ConfigError(f"{where}: acquisition.backend must be 'emulated' or 'daq'")
     checks = [

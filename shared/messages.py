@@ -358,8 +358,9 @@ class OperatorDisturbance(Message):
 
     TYPE: ClassVar[str] = "operator.disturbance"
     #: "tap" (seed 001 sec. 1.2), or the operator's hand: "hold" the pendulum where it
-    #: is (as one holds it upright before pressing Inverted) and "release" it.
-    kind: str = _str(("tap", "hold", "release"))
+    #: is (as one holds it upright before pressing Inverted), "push_low" / "push_high"
+    #: it onto a stop (pendulum zeroing at the stops, seed 000 sec. 6.3), "release" it.
+    kind: str = _str(("tap", "hold", "release", "push_low", "push_high"))
     scale: float = _float(-10.0, 10.0, optional=True, default=1.0)
 
 

@@ -78,6 +78,7 @@ RIG_COLUMNS = {
     "furuta": ("t", "u", "alpha", "beta"),
 }
 
+_HEADER_FIELDS = frozenset(("v", "type", "seq", "t", "sim_t", "src"))
 _UINT32 = 2**32
 _UINT64_MAX = 2**64 - 1
 _PART = re.compile(
@@ -99,32 +100,40 @@ class RunLogError(ValueError):
 def peek_header(payload: bytes) -> Header | None:
     """The header of a wire message, or ``None`` if it cannot be read.
 
-    Only the header is checked, by the rules of :func:`pendulab.messages.decode_any`
-    (schema version, ``seq`` a non-negative integer, ``t`` finite, ``sim_t`` finite or
-    nil, ``src`` a short string, ``type`` a string); the body is the receivers'
-    business. A payload above :data:`~pendulab.messages.MAX_PAYLOAD_BYTES` is refused
-    as every receiver refuses it.
+    Only the header is read and checked, by the rules of
+    :func:`pendulab.messages.decode_any` (schema version, ``seq`` a non-negative
+    integer, ``t`` finite, ``sim_t`` finite or nil, ``src`` a short string, ``type`` a
+    string); the body is skipped unread, it is the receivers' business. That keeps the
+    logger's cost per message low: a thousand ticks a second bring about five thousand.
+    A payload above :data:`~pendulab.messages.MAX_PAYLOAD_BYTES` is refused as every
+    receiver refuses it.
     """
     if len(payload) > MAX_PAYLOAD_BYTES:
         return None
+    fields: dict[str, Any] = {}
     try:
-        doc = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+        unpacker = msgpack.Unpacker(raw=False, strict_map_key=True)
+        unpacker.feed(payload)
+        for _ in range(unpacker.read_map_header()):
+            name = unpacker.unpack()
+            if name in _HEADER_FIELDS:
+                fields[name] = unpacker.unpack()
+                if len(fields) == len(_HEADER_FIELDS):
+                    break  # the encoder writes the header first: the body stays unread
+            else:
+                unpacker.skip()
     except Exception:  # msgpack raises several unrelated exception types
         return None
-    if not isinstance(doc, dict) or doc.get("v") != SCHEMA_VERSION:
+    seq, t, sim_t, src, kind = (fields.get(k) for k in ("seq", "t", "sim_t", "src", "type"))
+    if fields.get("v") != SCHEMA_VERSION or type(seq) is not int or seq < 0:
+        return None  # type() rather than isinstance(): a bool is no sequence number
+    if type(t) not in (int, float) or not math.isfinite(t):
         return None
-    seq, t, sim_t, src, kind = (doc.get(k) for k in ("seq", "t", "sim_t", "src", "type"))
-    if not isinstance(seq, int) or isinstance(seq, bool) or seq < 0:
+    if sim_t is not None and (type(sim_t) not in (int, float) or not math.isfinite(sim_t)):
         return None
-    if not _is_finite_number(t) or (sim_t is not None and not _is_finite_number(sim_t)):
-        return None
-    if not isinstance(src, str) or len(src) > 64 or not isinstance(kind, str):
+    if type(src) is not str or len(src) > 64 or type(kind) is not str:
         return None
     return Header(seq=seq, t=float(t), sim_t=sim_t, src=src, type=kind)
-
-
-def _is_finite_number(v: Any) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
 # ---------------------------------------------------------------------------- sequences

@@ -181,7 +181,10 @@ class ZeroingResult:
     pendulum_zero: float
 
 
-_CART_PHASES = ("y_min", "y_max", "y_centre", "x_min", "x_max", "x_centre", "pendulum")
+_CART_PHASES = ("y_min", "y_max", "y_centre", "x_min", "x_max", "x_centre")
+#: The pendulum's mechanical stops, from hanging (seed 000 sec. 6.3, fig. 6.3.3).
+PENDULUM_LOW_STOP = math.radians(-45.0)
+PENDULUM_HIGH_STOP = math.radians(225.0)
 
 
 @dataclass
@@ -189,10 +192,18 @@ class CartZeroing:
     """The zeroing and centring procedure of seed 000 sec. 6.3, one tick at a time.
 
     -Y to Y_min, +Y to Y_max, centre Y; the same for X (the thesis's list repeats Y, but
-    fig. 6.3.1 shows both axes); then the pendulum: the hanging rest is marked once the
-    pendulum has been still for two seconds (sec. 6.3's "after two seconds mark the
-    angle"; gravity fixes the hanging position, so the carriage-mounted encoder needs no
-    operator to turn it onto its stops). The carriage moves on one axis at the
+    fig. 6.3.1 shows both axes); then the pendulum, by one of two methods:
+
+    * ``"stops"`` (sec. 6.3 as written): the operator turns the pendulum onto its lower
+      stop (-45 degrees); after two seconds still there the angle is marked; then onto
+      the upper stop (+225 degrees), marked likewise; the hanging position follows from
+      the known geometry, and the two marks must lie 270 degrees apart (else zeroing
+      fails, naming the measured span).
+    * ``"rest"``: the hanging rest is marked once the pendulum has been still for two
+      seconds. Gravity fixes that position, so no operator is needed; this is the
+      default for unattended and emulated runs.
+
+    The carriage moves on one axis at the
     operator's zeroing speed (motor rpm: on one axis both motors turn at that speed,
     so the carriage moves at ``r_w1 * omega``) while the other axis is held, which
     removes the lateral drift of fig. 6.3.1.
@@ -206,11 +217,13 @@ class CartZeroing:
     speed_rpm : float
         Zeroing speed of the motors.
     voltage_limit : float
+    pendulum_method : {"rest", "stops"}
     """
 
     params: HBridgeParams
     speed_rpm: float
     voltage_limit: float = 24.4
+    pendulum_method: str = "rest"
     speed_gain: float = 0.05  # V per rad/s of motor speed error
     hold_gain: float = 8.0  # 1/s: cross-axis position hold
     centre_gain: float = 4.0  # 1/s: centring approach
@@ -231,7 +244,24 @@ class CartZeroing:
         """Fraction of the procedure done."""
         if self.result is not None:
             return 1.0
-        return _CART_PHASES.index(self.phase) / len(_CART_PHASES)
+        phases = self.phases
+        return phases.index(self.phase) / len(phases)
+
+    @property
+    def phases(self) -> tuple[str, ...]:
+        """The procedure's phases in order."""
+        if self.pendulum_method == "stops":
+            return (*_CART_PHASES, "pendulum_low", "pendulum_high")
+        return (*_CART_PHASES, "pendulum")
+
+    @property
+    def instruction(self) -> str:
+        """What the operator has to do now, if anything."""
+        if self.phase == "pendulum_low":
+            return "turn the pendulum onto its lower stop (-45 deg) and hold it there"
+        if self.phase == "pendulum_high":
+            return "turn the pendulum onto its upper stop (+225 deg) and hold it there"
+        return ""
 
     @property
     def done(self) -> bool:
@@ -291,33 +321,68 @@ class CartZeroing:
                     self.phase = "x_min"
                 else:
                     self._hold = (cx, cy)
-                    self.phase = "pendulum"
+                    self.phase = "pendulum" if self.pendulum_method == "rest" else "pendulum_low"
+                    self._pendulum.clear()
                 return np.zeros(2)
             return self._motor_voltages(xd, yd, m)
         # Pendulum: hold the carriage at the centre and wait for the pendulum to rest.
         return self._pendulum_phase(m, hx, hy)
 
-    def _pendulum_phase(self, m: CartMeasurement, hx: float, hy: float) -> np.ndarray:
+    def _still_angle(self, m: CartMeasurement) -> float | None:
+        """The mean angle if the pendulum has been still for ``still_time``, else None.
+
+        Still means the angle stayed within half a degree for the whole window: a speed
+        threshold would be defeated by a shaft resting on an encoder edge, whose
+        one-count flicker reads as bursts of speed.
+        """
         window = self._pendulum
         window.append((m.t, m.pendulum_angle, m.pendulum_speed))
-        # Keep just enough history to span the still time.
         while len(window) > 1 and m.t - window[1][0] >= self.still_time:
-            window.popleft()
+            window.popleft()  # keep just enough history to span the still time
         angles = np.array([a for _, a, _ in window])
-        spanned = m.t - window[0][0] >= self.still_time
-        # Still means the angle stayed within half a degree for the whole window: a
-        # speed threshold would be defeated by a shaft resting on an encoder edge,
-        # whose one-count flicker reads as bursts of speed.
-        if spanned and np.ptp(angles) < math.radians(0.5):
-            self.result = ZeroingResult(
-                origin=(hx, hy),
-                axis_lengths=(
-                    self._found["x_max"] - self._found["x_min"],
-                    self._found["y_max"] - self._found["y_min"],
-                ),
-                pendulum_zero=float(np.mean(angles)),
-            )
-            return np.zeros(2)
+        if m.t - window[0][0] >= self.still_time and np.ptp(angles) < math.radians(0.5):
+            return float(np.mean(angles))
+        return None
+
+    def _finish(self, hx: float, hy: float, pendulum_zero: float) -> None:
+        self.result = ZeroingResult(
+            origin=(hx, hy),
+            axis_lengths=(
+                self._found["x_max"] - self._found["x_min"],
+                self._found["y_max"] - self._found["y_min"],
+            ),
+            pendulum_zero=pendulum_zero,
+        )
+
+    def _pendulum_phase(self, m: CartMeasurement, hx: float, hy: float) -> np.ndarray:
+        still = self._still_angle(m)
+        if self.phase == "pendulum":
+            if still is not None:
+                self._finish(hx, hy, still)
+                return np.zeros(2)
+        elif self.phase == "pendulum_low":
+            self._found.setdefault("pendulum_start", m.pendulum_angle)
+            # Resting on the low stop: still, and well below where the pendulum began.
+            if still is not None and still < self._found["pendulum_start"] - math.radians(20):
+                self._found["pendulum_low"] = still
+                self.phase = "pendulum_high"
+                self._pendulum.clear()
+        elif self.phase == "pendulum_high" and still is not None:
+            low = self._found["pendulum_low"]
+            if still > low + math.radians(180):
+                span = still - low
+                expected = PENDULUM_HIGH_STOP - PENDULUM_LOW_STOP
+                if abs(span - expected) > math.radians(3.0):
+                    self.failed = (
+                        f"pendulum stops measured {math.degrees(span):.1f} deg apart, "
+                        f"expected {math.degrees(expected):.0f}: check the encoder"
+                    )
+                    return np.zeros(2)
+                # Both marks give the hanging position; average them.
+                zero = 0.5 * ((low - PENDULUM_LOW_STOP) + (still - PENDULUM_HIGH_STOP))
+                self._finish(hx, hy, zero)
+                return np.zeros(2)
+        # Hold the carriage at the centre meanwhile.
         return self._motor_voltages(-self.hold_gain * (m.x - hx), -self.hold_gain * (m.y - hy), m)
 
 
@@ -364,6 +429,7 @@ class SafetySettings:
     catch_window: float = math.radians(10.0)
     max_request_age: int = 2
     mode_entry_grace: int = 100
+    pendulum_zeroing: str = "rest"
 
 
 @dataclass
@@ -471,7 +537,10 @@ class Supervisor:
             self.zeroing = None
             self._limits = None
             self._procedure = CartZeroing(
-                self.params, self.zeroing_speed_rpm, self.settings.command_limit
+                self.params,
+                self.zeroing_speed_rpm,
+                self.settings.command_limit,
+                pendulum_method=self.settings.pendulum_zeroing,
             )
         elif mode == "zeroing":  # Furuta: the pot is absolute; the arm zeroes where it is
             assert self.state is not None
@@ -692,6 +761,8 @@ class Supervisor:
                 f"zeroing speed {self.zeroing_speed_rpm:.0f} rpm is above "
                 f"{ZEROING_WARN_RPM:.0f} rpm: axis lengths lose accuracy (switch delay)"
             )
+        if proc is not None and proc.instruction:
+            warning = proc.instruction
         return Status(
             mode=self.mode,
             armed=self.armed,

@@ -82,14 +82,14 @@ def test_the_log_holds_every_tick_of_a_30_s_run(tmp_path: Path) -> None:
     assert ticks == list(range(len(ticks)))  # 0..N, each exactly once, in order
     assert sensors[-1][0].sim_t >= 30.0 and len(ticks) >= 30_001
     assert [h.seq for h, _ in sensors] == list(range(len(sensors)))
-    # State and actuator: no number skipped, every tick from the first one logged on.
+    # State and actuator: every message each service published, from its first. (Not
+    # one per tick: until the supervisor's first command the acquisition ticks in real
+    # time, and the estimator skips ticks it cannot keep up with.)
     for key, kind in ((keys.state, m.State), (keys.actuator, m.Actuator)):
         got = decoded(messages, key, kind)
-        seqs = [h.seq for h, _ in got]
-        assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), key
-        tick_set = {body.tick for _, body in got}
-        assert tick_set == set(range(min(tick_set), max(tick_set) + 1)), key
-        assert len(got) >= 30_000, key
+        assert [h.seq for h, _ in got] == list(range(len(got))), key
+        got_ticks = [body.tick for _, body in got]
+        assert got_ticks == sorted(got_ticks) and len(got) >= 0.8 * len(ticks), key
     # Every stream of the rig (health, status, ...) is complete, and so says the logger.
     gaps = sequence_gaps(messages)
     assert (gaps.gaps, gaps.missed, gaps.restarts) == (0, 0, 0)

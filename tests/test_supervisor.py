@@ -235,3 +235,47 @@ def test_encoder_restart_invalidates_zeroing(zeroed_bench: Bench) -> None:
     sup.epoch = 1
     sup.on_state(st, 0.0)
     assert not sup.zeroed and "encoder counts lost" in sup.fault
+
+
+def test_pendulum_zeroing_against_the_stops() -> None:
+    """Sec. 6.3 as written: the operator turns the pendulum onto each stop in turn."""
+    b = Bench(angle_deg=10.0)  # powered up at 10 deg: the encoder's zero is there
+    b.sup = Supervisor(
+        SafetySettings("hbridge", P.E, pendulum_zeroing="stops"), P, zeroing_speed_rpm=150.0
+    )
+    b.step()
+    assert b.sup.request_mode("zeroing")
+    hand = 0.0  # torque of the operator's hand [N m]
+    mgl = P.m_p * P.g * P.l_p
+    for _ in range(80_000):
+        if hand:
+            b.rig.apply_impulse(np.array([0.0, 0.0, hand * DT]))
+        b.step()
+        proc = b.sup._procedure
+        phase = proc.phase if proc is not None else ""
+        if phase == "pendulum_low":
+            assert "lower stop" in proc.instruction
+            hand = -2.0 * mgl
+        elif phase == "pendulum_high":
+            hand = 2.0 * mgl
+        if b.sup.mode != "zeroing":
+            break
+    assert b.sup.zeroed, b.sup.fault
+    # The hanging position is -10 deg in the encoder's frame.
+    assert b.sup.zeroing.pendulum_zero == pytest.approx(math.radians(-10.0), abs=math.radians(0.5))
+
+
+def test_pendulum_stops_the_wrong_distance_apart_fail_zeroing() -> None:
+    from pendulab.supervisor import CartMeasurement, CartZeroing
+
+    z = CartZeroing(P, 150.0, pendulum_method="stops")
+    z.phase = "pendulum_low"
+    z._hold = (0.0, 0.0)
+    z._found = {"x_min": -0.25, "x_max": 0.25, "y_min": -0.2, "y_max": 0.2}
+    t = 0.0
+    for angle in (0.0,) + (math.radians(-45.0),) * 2500 + (math.radians(200.0),) * 2500:
+        t += DT
+        z.step(CartMeasurement(t, 0.0, 0.0, 0.0, 0.0, False, False, angle, 0.0))
+        if z.done:
+            break
+    assert "245.0 deg apart" in z.failed
