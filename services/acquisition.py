@@ -240,7 +240,7 @@ class ActuatorInput:
         self._rt = rt
         self._n = n_inputs
         self._lock = threading.Lock()
-        self._fresh = Freshness()
+        self._fresh = Freshness(rt.cfg.max_message_age)
         self.command = np.zeros(n_inputs)
         self.tick = -1
         self.received_at = -math.inf

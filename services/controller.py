@@ -58,7 +58,7 @@ async def run(rt: Runtime) -> None:
     laws = build_laws(rt.cfg.rig, p, rt.cfg.control_period)
     pub = rt.publisher(rt.keys.request)
     inbox = rt.inbox(rt.keys.state, rt.keys.status, capacity=32)
-    fresh = Freshness()
+    fresh = Freshness(rt.cfg.max_message_age)
     status: Status | None = None
     mode = "idle"
     rt.log.info("laws ready for modes %s", ", ".join(laws))

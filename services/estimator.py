@@ -102,7 +102,7 @@ async def run(rt: Runtime) -> None:
     )
     pub = rt.publisher(rt.keys.state)
     inbox = rt.inbox(rt.keys.sensors, rt.keys.status, capacity=32)
-    fresh = Freshness()
+    fresh = Freshness(rt.cfg.max_message_age)
     zeroed = False
     rt.ready()
     while True:

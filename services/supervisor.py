@@ -97,7 +97,10 @@ async def run(rt: Runtime) -> None:
     status_pub = rt.publisher(rt.keys.status)
     k = rt.keys
     inbox = rt.inbox(k.state, k.request, k.operator_all, capacity=64)
-    fresh_state, fresh_request = Freshness(), Freshness()
+    fresh_state, fresh_request = (
+        Freshness(rt.cfg.max_message_age),
+        Freshness(rt.cfg.max_message_age),
+    )
     operator_types = {
         k.operator("mode"): OperatorMode,
         k.operator("zeroing_speed"): OperatorZeroingSpeed,

@@ -24,6 +24,7 @@ override the file (the launcher uses that to hand each child the same settings).
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -53,6 +54,10 @@ class TimingConfig:
 
     mode: str = "realtime"
     rate_hz: float = 1000.0
+    #: Per-tick messages older than this (by their monotonic timestamp) are dropped as
+    #: stale [ms]; 0 disables the check. Monotonic clocks are comparable between the
+    #: processes of one machine only: set 0 when services run on several machines.
+    max_message_age_ms: float = 1000.0
 
 
 @dataclass(frozen=True)
@@ -141,6 +146,12 @@ class RigConfig:
     def timeout_scale(self) -> float:
         """Factor applied to every watchdog limit (1 in real time)."""
         return LOCKSTEP_TIMEOUT_SCALE if self.timing.mode == "lockstep" else 1.0
+
+    @property
+    def max_message_age(self) -> float:
+        """Stale-message limit [s] (``inf`` when disabled)."""
+        ms = self.timing.max_message_age_ms
+        return math.inf if ms <= 0 else self.timeout_scale * ms / 1e3
 
     @property
     def control_period(self) -> float:
