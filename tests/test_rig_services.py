@@ -262,3 +262,19 @@ def test_bad_messages_on_every_key_are_dropped_and_counted(tmp_path: Path) -> No
         assert rig.status().armed
         for kind in ("decode", "schema", "size", "type"):
             assert any(kind in after[s].dropped for s in CORE), kind
+
+
+def test_servo_moves_the_cart_to_the_operators_setpoint(tmp_path: Path) -> None:
+    extra = prezeroed(tmp_path, (0.0, 0.0), 0.0)
+    with RigProcesses(tmp_path, extra_config=extra) as rig:
+        rig.start()
+        states = rig.record(rig.keys.state, m.State)
+        rig.operator("setpoint", m.OperatorSetpoint(x=0.10, y=-0.05))
+        rearm_and_enter(rig, "servo")
+        assert rig.status().setpoint == pytest.approx((0.10, -0.05))
+        wait_sim_time(states, 4.0, 120)
+        x, y = states.last().x[3:5]
+        assert x == pytest.approx(0.10, abs=0.005) and y == pytest.approx(-0.05, abs=0.005)
+        rig.operator("setpoint", m.OperatorSetpoint(x=0.30, y=0.0))  # beyond the envelope
+        rig.wait_for(lambda: "outside the soft envelope" in rig.status().refusal, 10, "refusal")
+        assert rig.status().setpoint == pytest.approx((0.10, -0.05))
