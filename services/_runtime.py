@@ -109,6 +109,34 @@ class Runtime:
 
         self._entities.append(self.session.declare_subscriber(key, callback))
 
+    def on_message(
+        self,
+        key: str,
+        expected: type[M],
+        handler: Callable[[Any, M], None],
+        freshness: Freshness | None = None,
+    ) -> None:
+        """Run ``handler(header, body)`` on Zenoh's thread for each valid message on ``key``.
+
+        The per-tick path of the estimator and the controller: handing each sample to
+        the event loop first costs about a tenth of a millisecond per hop, which a
+        1 kHz loop of four hops cannot spare. The handler must be short and must guard
+        any state it shares with the event loop with a lock. Invalid messages are
+        counted and dropped; an exception in the handler is counted as "error" and
+        logged, never allowed to take the service down.
+        """
+
+        def callback(sample: zenoh.Sample) -> None:
+            got = self.decode(sample.payload.to_bytes(), expected, freshness)
+            if got is None:
+                return
+            try:
+                handler(*got)
+            except Exception as exc:
+                self.counters.drop("error", f"{type(exc).__name__}: {exc}")
+
+        self._entities.append(self.session.declare_subscriber(key, callback))
+
     def decode(
         self, payload: bytes, expected: type[M], freshness: Freshness | None = None
     ) -> tuple[Any, M] | None:

@@ -14,13 +14,14 @@ Run: ``python -m pendulab.services.controller --config deploy/hbridge-emulated.t
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 from pendulab import params as params_mod
 from pendulab.laws import ControlLaw
-from pendulab.messages import Freshness, Request, State, Status
+from pendulab.messages import Freshness, Header, Request, State, Status
 from pendulab.services._runtime import Runtime, service_main
 
 #: Set-point ramp of the cart servo [m/s]: keeps large moves inside the voltage limit.
@@ -57,38 +58,41 @@ async def run(rt: Runtime) -> None:
     p = params_mod.load(rt.cfg.params_name, rig=rt.cfg.rig)
     laws = build_laws(rt.cfg.rig, p, rt.cfg.control_period)
     pub = rt.publisher(rt.keys.request)
-    inbox = rt.inbox(rt.keys.state, rt.keys.status, capacity=32)
-    fresh = Freshness(rt.cfg.max_message_age)
+    lock = threading.Lock()  # mode, set-point and the laws' memory, shared with the loop
     status: Status | None = None
     mode = "idle"
+
+    def on_state(header: Header, state: State) -> None:
+        rt.ticks.mark()
+        with lock:
+            law = laws.get(mode)
+            if law is None or state.rig != rt.cfg.rig:
+                return  # idle, zeroing or fault: the supervisor needs no request
+            x = np.asarray(state.x, dtype=float)
+            u = np.atleast_1d(law.step(x, reference_for(mode, status)))
+            current = mode
+            phase = str(getattr(law, "phase", ""))
+        if not np.all(np.isfinite(u)):
+            rt.counters.drop("nonfinite", f"law {current} produced {u}")
+            return
+        request = Request(tick=state.tick, u=tuple(u.tolist()), mode=current, phase=phase)
+        pub.put(request, sim_t=header.sim_t)
+
+    rt.on_message(rt.keys.state, State, on_state, Freshness(rt.cfg.max_message_age))
+    status_inbox = rt.inbox(rt.keys.status, capacity=8)
     rt.log.info("laws ready for modes %s", ", ".join(laws))
     rt.ready()
     while True:
-        key, payload, _ = await inbox.get()
-        if key == rt.keys.status:
-            got_status = rt.decode(payload, Status)
-            if got_status is not None:
-                status = got_status[1]
-                if status.mode != mode:
-                    mode = status.mode
-                    if mode in laws:
-                        laws[mode].reset()
-            continue
-        got = rt.decode(payload, State, fresh)
+        _, payload, _ = await status_inbox.get()
+        got = rt.decode(payload, Status)
         if got is None:
             continue
-        header, state = got
-        law = laws.get(mode)
-        rt.ticks.mark()
-        if law is None or state.rig != rt.cfg.rig:
-            continue  # idle, zeroing or fault: the supervisor needs no request
-        u = np.atleast_1d(law.step(np.asarray(state.x, dtype=float), reference_for(mode, status)))
-        if not np.all(np.isfinite(u)):
-            rt.counters.drop("nonfinite", f"law {mode} produced {u}")
-            continue
-        phase = str(getattr(law, "phase", ""))
-        pub.put(Request(tick=state.tick, u=tuple(u.tolist()), mode=mode, phase=phase),
-                sim_t=header.sim_t)  # fmt: skip
+        with lock:
+            status = got[1]
+            if status.mode != mode:
+                mode = status.mode
+                if mode in laws:
+                    laws[mode].reset()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

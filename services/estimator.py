@@ -13,13 +13,14 @@ Run: ``python -m pendulab.services.estimator --config deploy/hbridge-emulated.to
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Sequence
 
 import numpy as np
 from pendulab import params as params_mod
 from pendulab.emulator import FurutaFrame, HBridgeFrame
 from pendulab.estimation import FurutaStateEstimator, HBridgeStateEstimator
-from pendulab.messages import Freshness, Sensors, State, Status
+from pendulab.messages import Freshness, Header, Sensors, State, Status
 from pendulab.services._runtime import Runtime, service_main
 
 
@@ -101,35 +102,35 @@ async def run(rt: Runtime) -> None:
         else FurutaStateStep(rt.cfg.control_period)
     )
     pub = rt.publisher(rt.keys.state)
-    inbox = rt.inbox(rt.keys.sensors, rt.keys.status, capacity=32)
-    fresh = Freshness(rt.cfg.max_message_age)
+    lock = threading.Lock()  # the zeroing results are shared with the event loop
     zeroed = False
-    rt.ready()
-    while True:
-        key, payload, _ = await inbox.get()
-        if key == rt.keys.status:
-            got_status = rt.decode(payload, Status)
-            if got_status is not None:
-                step.zero(got_status[1])
-                zeroed = got_status[1].zeroed
-            continue
-        got = rt.decode(payload, Sensors, fresh)
-        if got is None:
-            continue
-        header, sensors = got
+
+    def on_sensors(header: Header, sensors: Sensors) -> None:
         if sensors.rig != rt.cfg.rig:
             rt.counters.drop("rig", f"{sensors.rig} sensors on a {rt.cfg.rig} rig")
-            continue
+            return
         try:
-            state = step(sensors, zeroed)  # type: ignore[arg-type]
+            with lock:
+                state = step(sensors, zeroed)  # type: ignore[arg-type]
         except ValueError as exc:
             rt.counters.drop("shape", str(exc))
-            continue
+            return
         if not all(math.isfinite(v) for v in state.x):
             rt.counters.drop("nonfinite", "estimate not finite")
-            continue
+            return
         pub.put(state, sim_t=header.sim_t)
         rt.ticks.mark()
+
+    rt.on_message(rt.keys.sensors, Sensors, on_sensors, Freshness(rt.cfg.max_message_age))
+    status_inbox = rt.inbox(rt.keys.status, capacity=8)
+    rt.ready()
+    while True:
+        _, payload, _ = await status_inbox.get()
+        got = rt.decode(payload, Status)
+        if got is not None:
+            with lock:
+                step.zero(got[1])
+                zeroed = got[1].zeroed
 
 
 def main(argv: Sequence[str] | None = None) -> int:
