@@ -13,6 +13,7 @@ import argparse
 import gc
 import logging
 import math
+import os
 import signal
 import sys
 import time
@@ -244,6 +245,8 @@ def service_main(
     except (ConfigError, ValueError) as exc:
         print(f"pendulab-{name}: error: {exc}", file=sys.stderr)
         return 2
+    if cfg.timing.mode == "realtime":
+        _try_realtime_priority(name)
     settings: ZenohSettings = cfg.zenoh
     with zenoh.open(settings.to_config()) as session:
         rt = Runtime(name, cfg, session)
@@ -253,6 +256,27 @@ def service_main(
         finally:
             rt.close()
     return 0
+
+
+#: SCHED_FIFO priority of the rig's processes in real time (1-99; kernel threads use 50).
+REALTIME_PRIORITY = 10
+
+
+def _try_realtime_priority(name: str) -> None:
+    """Ask the kernel for SCHED_FIFO scheduling, before Zenoh starts its threads.
+
+    On a shared two-core machine an ordinary process waits tens of milliseconds for a
+    core now and then, which trips a 20 ms watchdog; a real-time policy makes the
+    rig's processes run first. It needs root or CAP_SYS_NICE; without them the service
+    runs at normal priority and says so. Nothing in the services busy-waits, so a
+    real-time policy cannot starve the machine.
+    """
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY))
+    except (PermissionError, OSError, AttributeError) as exc:
+        logging.getLogger(f"pendulab.{name}").info(
+            "running without real-time priority (%s)", exc.__class__.__name__
+        )
 
 
 async def _supervise(rt: Runtime, run: Callable[[Runtime], Awaitable[None]]) -> None:

@@ -373,12 +373,12 @@ class Loop:
 
 
 def _sleep_until(deadline: float) -> None:
-    """Sleep to within ~0.2 ms of ``deadline``, then spin: sub-millisecond pacing."""
+    """Sleep until ``deadline`` on the monotonic clock (nanosleep: ~0.1 ms late at most
+    here). No busy-waiting: under a real-time scheduling policy a spinning thread would
+    keep the other services off the core."""
     remaining = deadline - time.monotonic()
-    if remaining > 3e-4:
-        time.sleep(remaining - 2e-4)
-    while time.monotonic() < deadline:
-        time.sleep(0)  # yield the GIL: Zenoh's callback threads deliver the commands
+    if remaining > 0:
+        time.sleep(remaining)
 
 
 async def run(rt: Runtime) -> None:

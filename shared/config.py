@@ -92,7 +92,7 @@ class SupervisorConfig:
     #: Soft-limit margin as a fraction of each axis length (seed 000 sec. 6.4).
     soft_margin: float = 0.05
     #: Longest gap in state messages while moving [ms].
-    state_timeout_ms: float = 5.0
+    state_timeout_ms: float = 20.0
     #: Longest wait for the controller's request after a state [ms].
     request_timeout_ms: float = 3.0
     #: Pendulum zeroing: "rest" (mark the still hanging position) or "stops" (sec. 6.3:

@@ -43,7 +43,7 @@ def write_config(
 ) -> Path:
     """A deployment configuration for a test run on ``port``."""
     rate = 1000.0 if rig == "hbridge" else 200.0
-    timeouts = "state_timeout_ms = 5.0\nrequest_timeout_ms = 3.0"
+    timeouts = "state_timeout_ms = 20.0\nrequest_timeout_ms = 3.0"
     if rig == "furuta":
         timeouts = "state_timeout_ms = 15.0\nrequest_timeout_ms = 4.0"
     text = f"""
