@@ -437,6 +437,114 @@ def _add_live_parsers(sub: Any) -> None:
             p.set_defaults(func=cmd_sub)
 
 
+# ------------------------------------------------------------------- operator commands
+
+OPERATOR_HELP = """operator command and its arguments:
+  mode NAME              idle | zeroing | simple | inverted | servo | swingup
+  zeroing-speed RPM      zeroing speed of the motors (above 150 rpm: a warning)
+  setpoint X Y           cart servo set-point in the zeroed frame [m]
+  estop [REASON]         emergency stop: 0 V, latched
+  rearm                  clear a latched fault (the rig then stays idle)
+  tap | hold | release | push-low | push-high
+                         disturbances and the operator's hand, in emulation
+  log start|stop         start or stop the logger"""
+
+
+def operator_message(words: Sequence[str]) -> tuple[str, Any]:
+    """The operator key's command name and the message for ``pendulab op`` words.
+
+    Raises
+    ------
+    ParameterError
+        The words do not form a command; the message says what is expected.
+    """
+    from pendulab import messages as m
+
+    if not words:
+        raise ParameterError("name an operator command (see pendulab op --help)")
+    cmd, rest = words[0], list(words[1:])
+
+    def number(text: str, what: str) -> float:
+        try:
+            return float(text)
+        except ValueError:
+            raise ParameterError(f"{what} must be a number, got {text!r}") from None
+
+    try:
+        if cmd == "mode" and len(rest) == 1:
+            return "mode", m.OperatorMode(mode=rest[0])
+        if cmd == "zeroing-speed" and len(rest) == 1:
+            return "zeroing_speed", m.OperatorZeroingSpeed(rpm=number(rest[0], "RPM"))
+        if cmd == "setpoint" and len(rest) == 2:
+            x, y = number(rest[0], "X"), number(rest[1], "Y")
+            return "setpoint", m.OperatorSetpoint(x=x, y=y)
+        if cmd == "estop":
+            return "estop", m.OperatorEStop(reason=" ".join(rest) or "operator e-stop")
+        if cmd == "rearm" and not rest:
+            return "rearm", m.OperatorRearm()
+        if cmd in ("tap", "hold", "release", "push-low", "push-high") and not rest:
+            return "disturbance", m.OperatorDisturbance(kind=cmd.replace("-", "_"))
+        if cmd == "log" and len(rest) == 1:
+            return "log", m.OperatorLog(action=rest[0])
+    except m.MessageError as exc:  # a value the message type refuses
+        raise ParameterError(f"{cmd}: {exc.detail}") from None
+    raise ParameterError(f"not an operator command: {' '.join(words)!r} (see pendulab op --help)")
+
+
+def cmd_op(args: argparse.Namespace) -> int:
+    """Send one operator command to the live rig, then print the supervisor's status."""
+    import time
+
+    from pendulab import messages as m
+    from pendulab.bus import query_latest
+    from pendulab.keys import RigKeys
+
+    try:
+        command, body = operator_message(args.words)
+        body = type(body).from_fields(body.to_fields())  # the receiver's validation
+    except (ParameterError, m.MessageError) as exc:
+        _error("op", str(exc))
+        return 2
+    args.keyexpr = "pendulab/**"
+    opened = _open_live("op", args)
+    if isinstance(opened, int):
+        return opened
+    session, _ = opened
+    from pendulab import launcher
+
+    rig_id = args.rig_id or launcher.load_config(args.config, args.rig)[1].rig_id
+    keys = RigKeys(rig_id)
+    with session:
+        pub = session.declare_publisher(keys.operator(command))
+        deadline = time.monotonic() + 3.0
+        while not pub.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.02)
+        if not pub.matching_status.matching:
+            _error("op", f"nobody listens on {keys.operator(command)} (is the rig up?)")
+            return 1
+        pub.put(m.encode(body, seq=int(time.time() * 1e3), src="cli"))
+        time.sleep(0.3)
+        for key, payload in query_latest(session, keys.status, timeout=2.0):
+            _write_line(sample_json(key, payload))
+        pub.undeclare()
+    return 0
+
+
+def _add_operator_parser(sub: Any) -> None:
+    op = sub.add_parser(
+        "op",
+        help="send an operator command to the live rig",
+        description=OPERATOR_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    op.add_argument("words", nargs="+", help="the command and its arguments")
+    op.add_argument("--rig", choices=RIGS, help="use the rig's default configuration")
+    op.add_argument("--config", help="deployment configuration naming the hub and rig id")
+    op.add_argument("--rig-id", help="rig id (default: the configuration's)")
+    op.add_argument("--connect", action="append", metavar="ENDPOINT", help="hub endpoint")
+    op.set_defaults(func=cmd_op)
+
+
 # ------------------------------------------------------------------- run files
 
 
@@ -499,6 +607,7 @@ def build_parser() -> argparse.ArgumentParser:
     params.set_defaults(func=cmd_params)
 
     _add_live_parsers(sub)
+    _add_operator_parser(sub)
     _add_export_parser(sub)
     return parser
 

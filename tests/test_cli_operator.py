@@ -1,0 +1,59 @@
+"""``pendulab op``: operator commands from the command line, against real services."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from harness import RigProcesses
+from pendulab import messages as m
+from pendulab.cli import operator_message
+from pendulab.params import ParameterError
+
+
+def test_words_become_operator_messages() -> None:
+    assert operator_message(["mode", "zeroing"]) == ("mode", m.OperatorMode(mode="zeroing"))
+    assert operator_message(["setpoint", "0.1", "-0.05"])[1] == m.OperatorSetpoint(x=0.1, y=-0.05)
+    assert operator_message(["estop", "cable", "loose"])[1].reason == "cable loose"
+    assert operator_message(["push-low"])[1].kind == "push_low"
+    for words, needle in (
+        ([], "name an operator command"),
+        (["launch"], "not an operator command"),
+        (["setpoint", "0.1"], "not an operator command"),
+        (["zeroing-speed", "fast"], "RPM must be a number"),
+    ):
+        with pytest.raises(ParameterError, match=needle):
+            operator_message(words)
+
+
+def pendulab(*args: str) -> subprocess.CompletedProcess[str]:
+    exe = Path(sys.executable).with_name("pendulab")
+    return subprocess.run([str(exe), *args], capture_output=True, text=True, timeout=60)
+
+
+def test_op_changes_the_mode_and_refuses_bad_values(tmp_path: Path) -> None:
+    services = ("acquisition", "estimator", "supervisor")
+    with RigProcesses(tmp_path, services=services) as rig:
+        rig.start()
+        hub = ["--connect", f"tcp/127.0.0.1:{rig.port}", "--rig-id", "test"]
+        result = pendulab("op", *hub, "mode", "zeroing")
+        assert result.returncode == 0, result.stderr
+        status = json.loads(result.stdout.strip().splitlines()[-1])
+        assert status["type"] == "status"
+        rig.wait_for(lambda: rig.status().mode == "zeroing", 10, "zeroing")
+        assert pendulab("op", *hub, "estop").returncode == 0
+        rig.wait_for(lambda: not rig.status().armed, 10, "e-stop")
+        assert "e-stop" in rig.status().fault
+        bad = pendulab("op", *hub, "zeroing-speed", "99999")
+        assert bad.returncode == 2 and "rpm" in bad.stderr
+        assert pendulab("op", *hub, "rearm").returncode == 0
+        rig.wait_for(lambda: rig.status().armed, 10, "re-arm")
+
+
+def test_op_without_a_rig_says_so() -> None:
+    result = pendulab("op", "--connect", "tcp/127.0.0.1:1", "--rig-id", "test", "rearm")
+    assert result.returncode == 1
+    assert result.stderr.count("\n") == 1
