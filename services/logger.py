@@ -7,25 +7,32 @@ by size in ``logger.directory`` (relative to the working directory) and named
 ``<rig_id>-<UTC start>-<part>.mcap``. The file being written is named in the log output
 and is the newest of its rig in the directory (:func:`pendulab.runlog.latest_run`).
 
-Twice a second it closes the chunk in progress and hands it to the operating system,
-so a killed logger loses at most the last half second or so; once a second a worker
-thread also ``fsync``s the file, for a power cut. Logging starts at once when
-``logger.autostart`` is true, and on the operator command ``operator/log`` (start or
-stop). Sequence gaps per key and publisher, undecodable payloads (recorded raw all the
-same) and the files written are in its health info.
+Samples are taken from Zenoh's threads in batches, fifty times a second (a log needs
+no low latency, and waking the loop for each of the several messages per tick would
+cost more than writing them). Twice a second it closes the chunk in progress and hands
+it to the operating system, so a killed logger loses at most the last half second or
+so; once a second a worker thread also ``fsync``s the file, for a power cut.
+
+Logging starts at once when ``logger.autostart`` is true, and on the operator command
+``operator/log`` (start or stop). Sequence gaps per key and publisher, undecodable
+payloads (recorded raw all the same) and the files written are in its health info.
 
 Run: ``python -m pendulab.services.logger --config deploy/hbridge-emulated.toml``
 """
 
 from __future__ import annotations
 
+import collections
+import math
 import os
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
 
 import anyio
 import anyio.lowlevel
+import anyio.to_thread
 from pendulab import __version__
 from pendulab.messages import MessageError, OperatorLog, decode
 from pendulab.runlog import RunRecorder
@@ -35,13 +42,78 @@ from pendulab.services._runtime import Runtime, service_main
 FLUSH_PERIOD = 0.5
 #: Period of the ``fsync`` that makes the file survive a power cut [s].
 SYNC_PERIOD = 1.0
-#: Samples the inbox holds: ten seconds of a 1 kHz rig (about five messages a tick),
-#: so that a slow disk or a busy machine delays the logger instead of losing data.
-INBOX_CAPACITY = 50_000
+#: How often the loop takes what has arrived [s]: a log needs no low latency, and taking
+#: samples in batches costs a fraction of waking the loop for each one.
+POLL_PERIOD = 0.02
+#: Samples held between two polls: ten seconds of a 1 kHz rig (about five messages a
+#: tick), so that a slow disk or a busy machine delays the logger instead of losing data.
+BACKLOG_CAPACITY = 50_000
 #: Samples handled between two looks at the flush clock and the other tasks.
-BATCH = 1000
+BATCH = 2000
 #: MCAP file size limit is configured in MB of 10**6 bytes.
 MEGABYTE = 1_000_000
+
+
+class SampleBacklog:
+    """Samples from Zenoh's threads, collected for the loop to take in batches.
+
+    Unlike :class:`pendulab.bus.Inbox` it does not wake the event loop per sample: the
+    logger receives every message of the rig, several per tick, and a wake-up costs
+    more than writing the message. When full it refuses new samples (the log keeps an
+    unbroken stretch) and counts them; the loop moves the count into the health.
+    """
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = capacity
+        self._items: collections.deque[tuple[str, bytes, float]] = collections.deque()
+        self._overflow_lock = threading.Lock()
+        self._overflow = 0
+
+    def push(self, key: str, payload: bytes) -> None:
+        """Called on a Zenoh thread: keep the sample with its receive time."""
+        received = time.monotonic()
+        if len(self._items) >= self.capacity:
+            with self._overflow_lock:
+                self._overflow += 1
+            return
+        self._items.append((key, payload, received))
+
+    def take(self, limit: int) -> list[tuple[str, bytes, float]]:
+        """Up to ``limit`` samples, oldest first."""
+        out = []
+        items = self._items
+        while items and len(out) < limit:
+            out.append(items.popleft())
+        return out
+
+    @property
+    def pending(self) -> int:
+        """Samples waiting."""
+        return len(self._items)
+
+    def take_overflow(self) -> int:
+        """Samples refused since the last call."""
+        with self._overflow_lock:
+            count, self._overflow = self._overflow, 0
+        return count
+
+
+def leave_realtime_scheduling() -> bool:
+    """Give up a real-time scheduling policy for the calling thread; ``True`` if it had one.
+
+    In real time the runtime asks SCHED_FIFO for every service. The logger is not in the
+    control loop, and under SCHED_FIFO a batch of writing would keep a core from the
+    services of equal priority that are: its writing thread runs at normal priority
+    instead (Zenoh's threads, created earlier, keep theirs; they only queue samples).
+    Lowering one's own policy needs no privilege.
+    """
+    try:
+        if os.sched_getscheduler(0) == os.SCHED_OTHER:
+            return False
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (OSError, AttributeError):  # no such policy calls on this platform
+        return False
+    return True
 
 
 def _fsync_and_close(fd: int) -> None:
@@ -59,6 +131,7 @@ class LoggerService:
         self.recorder = recorder
         self.log_key = rt.keys.operator("log")
         self.write_errors = 0
+        self._last_gap_warning = -math.inf
 
     def start(self) -> None:
         """Open a new run unless one is open."""
@@ -105,14 +178,34 @@ class LoggerService:
         if action == "start":
             self.start()  # before recording, so the command opens the new run
         if self.recorder.recording:
+            missed_before = self.recorder.tracker.missed
             try:
-                self.recorder.record(key, payload, received)
+                header = self.recorder.record(key, payload, received)
+                if header is not None and self.recorder.tracker.missed != missed_before:
+                    self._gap(key, header.src, self.recorder.tracker.missed - missed_before)
             except OSError as exc:
                 self._failed("cannot write", exc)
+            except Exception as exc:  # whatever arrives must not stop the recording
+                self.rt.counters.drop("unrecordable", f"{key}: {type(exc).__name__}: {exc}")
             if key == self.rt.keys.sensors:
                 self.rt.ticks.mark()
         if action == "stop":
             self.stop()  # after recording, so the run ends with the command
+
+    def _gap(self, key: str, src: str, missed: int) -> None:
+        # Said at most once a second: a lossy link must not flood the log as well.
+        now = time.monotonic()
+        if now - self._last_gap_warning >= 1.0:
+            self._last_gap_warning = now
+            tracker = self.recorder.tracker
+            self.rt.log.warning(
+                "sequence gap on %s from %s: %d missing (%d gaps, %d missing so far)",
+                key,
+                src,
+                missed,
+                tracker.gaps,
+                tracker.missed,
+            )
 
     def flush(self) -> None:
         """Put everything received so far into the file."""
@@ -128,6 +221,8 @@ class LoggerService:
 
 async def run(rt: Runtime) -> None:
     """The logger service."""
+    if leave_realtime_scheduling():
+        rt.log.info("writing at normal priority, not real-time: the logger is no part of the loop")
     settings = rt.cfg.logger
     directory = Path(settings.directory)
     if not directory.is_absolute():
@@ -146,7 +241,8 @@ async def run(rt: Runtime) -> None:
         },
     )
     service = LoggerService(rt, recorder)
-    inbox = rt.inbox(rt.keys.all, capacity=INBOX_CAPACITY)
+    backlog = SampleBacklog(BACKLOG_CAPACITY)
+    rt.latest(rt.keys.all, backlog.push)
     if settings.autostart:
         service.start()
     else:
@@ -163,6 +259,18 @@ async def run(rt: Runtime) -> None:
                 except OSError as exc:
                     rt.log.warning("fsync failed: %s", exc)
 
+    def take_backlog() -> None:
+        # Bounded batches with a checkpoint between them, so that the health and the
+        # fsync keep running after a stall left a long backlog.
+        overflow = backlog.take_overflow()
+        if overflow:
+            # Counted all at once; drop() adds the last one and logs at most once a second.
+            dropped = rt.counters.dropped
+            dropped["overflow"] = dropped.get("overflow", 0) + overflow - 1
+            rt.counters.drop("overflow", f"{overflow} samples refused: the backlog is full")
+        for key, payload, received in backlog.take(BATCH):
+            service.handle(key, payload, received)
+
     next_flush = time.monotonic() + FLUSH_PERIOD
     try:
         async with anyio.create_task_group() as tg:
@@ -170,29 +278,23 @@ async def run(rt: Runtime) -> None:
             rt.info.update(service.info())
             rt.ready()
             while True:
-                first = None
-                with anyio.move_on_after(max(0.0, next_flush - time.monotonic())):
-                    first = await inbox.get()
-                if first is not None:
-                    service.handle(*first)
-                    # The inbox hands out queued samples without yielding to the loop:
-                    # take a bounded batch, then let the flush and the health run.
-                    for _ in range(BATCH):
-                        item = inbox.get_nowait()
-                        if item is None:
-                            break
-                        service.handle(*item)
-                now = time.monotonic()
-                if now >= next_flush:
-                    service.flush()
-                    next_flush = now + FLUSH_PERIOD
-                rt.info.update(service.info())
-                await anyio.lowlevel.checkpoint()
+                await anyio.sleep(POLL_PERIOD)
+                for _ in range(BACKLOG_CAPACITY // BATCH + 1):
+                    take_backlog()
+                    now = time.monotonic()
+                    if now >= next_flush:
+                        service.flush()
+                        next_flush = now + FLUSH_PERIOD
+                    rt.info.update(service.info())
+                    if not backlog.pending:
+                        break
+                    await anyio.lowlevel.checkpoint()
     finally:
-        # Stopping (SIGTERM, SIGINT): whatever is still queued goes in, then the footer.
+        # Stopping (SIGTERM, SIGINT): whatever has arrived goes in, then the footer.
         if recorder.recording:
-            for item in inbox.drain():
-                service.handle(*item)
+            while batch := backlog.take(BATCH):
+                for key, payload, received in batch:
+                    service.handle(key, payload, received)
             service.stop()
 
 

@@ -41,7 +41,7 @@ import os
 import re
 import tempfile
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
@@ -80,6 +80,7 @@ RIG_COLUMNS = {
 
 _HEADER_FIELDS = frozenset(("v", "type", "seq", "t", "sim_t", "src"))
 _UINT32 = 2**32
+_MAX_CHANNELS = 2**16 - 1
 _UINT64_MAX = 2**64 - 1
 _PART = re.compile(
     r"^(?P<rig_id>[A-Za-z0-9_-]{1,64})-(?P<stamp>\d{8}T\d{6}Z)-(?P<part>\d{3,})\.mcap$"
@@ -403,11 +404,16 @@ class RunWriter:
     def write(
         self, key: str, payload: bytes, *, log_time: int, publish_time: int, sequence: int
     ) -> None:
-        """Append one message to the current file (rotating first when it is full)."""
+        """Append one message; once the file exceeds the size limit, the next one opens."""
         if self._writer is None:
             raise RuntimeError(f"run {self.name} is closed")
         channel = self._channels.get(key)
         if channel is None:
+            if len(self._channels) >= _MAX_CHANNELS:
+                # MCAP numbers channels with 16 bits: a flood of distinct keys moves on
+                # to a new file rather than failing.
+                self._close_current()
+                self._open_next()
             channel = self._writer.register_channel(key, MESSAGE_ENCODING, 0)
             self._channels[key] = channel
         self._writer.add_message(
@@ -421,20 +427,13 @@ class RunWriter:
         """Close the chunk in progress and hand everything to the operating system.
 
         After this a killed process loses nothing written so far (the file stays
-        readable up to here with a sequential reader); :meth:`sync` also survives a
-        power cut.
+        readable up to here with a sequential reader); to survive a power cut as well,
+        ``fsync`` it (see :meth:`dup_fileno`).
         """
         if self._writer is None:
             return
         self._writer.flush()
         self._rotate_if_full()
-
-    def sync(self) -> None:
-        """``flush`` and ``fsync`` the current file."""
-        if self._writer is None:
-            return
-        self.flush()
-        os.fsync(self._file.fileno())
 
     def dup_fileno(self) -> int | None:
         """A duplicate descriptor of the current file, for an ``fsync`` on another
@@ -734,14 +733,54 @@ class ExportResult:
     warnings: list[str] = field(default_factory=list)
 
 
+class _CsvSink:
+    """One CSV written row by row into a temporary file, renamed into place only when
+    the whole run has been read (:meth:`commit`), or removed (:meth:`discard`)."""
+
+    def __init__(self, directory: Path, columns: Sequence[str]) -> None:
+        self.directory = directory
+        self.columns = tuple(columns)
+        self.rows = 0
+        self._file: Any = None
+        self._tmp: Path | None = None
+
+    def write(self, row: Sequence[float]) -> None:
+        if self._file is None:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=self.directory, prefix=".export-", suffix=".csv.tmp")
+            self._tmp = Path(tmp)
+            self._file = os.fdopen(fd, "w", encoding="utf-8", newline="\n")
+            self._file.write(",".join(self.columns) + "\n")
+        # repr of a float is the shortest text that reads back to the same number.
+        self._file.write(",".join(repr(float(v)) for v in row) + "\n")
+        self.rows += 1
+
+    def commit(self, path: Path) -> None:
+        """Flush, sync and rename the file to ``path``."""
+        assert self._file is not None and self._tmp is not None
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._file.close()
+        os.replace(self._tmp, path)
+        self._file = self._tmp = None
+
+    def discard(self) -> None:
+        """Remove the temporary file, if any."""
+        if self._file is not None:
+            self._file.close()
+        if self._tmp is not None:
+            self._tmp.unlink(missing_ok=True)
+        self._file = self._tmp = None
+
+
 @dataclass
 class _RigRun:
-    """Rows of one rig (rig id, kind) being assembled."""
+    """The CSVs of one rig (rig id, kind) being written."""
 
     rig_id: str
     kind: str
-    rig_rows: list[tuple[float, ...]] = field(default_factory=list)
-    state_rows: list[tuple[float, ...]] = field(default_factory=list)
+    rig_csv: _CsvSink
+    state_csv: _CsvSink
     beta: float | None = None
     epochs: list[int] = field(default_factory=list)
 
@@ -784,9 +823,9 @@ def _furuta_row(t: float, s: Sensors, run: _RigRun) -> tuple[float, ...] | None:
     reading = float(s.analog[0])
     # The potentiometer reads (-pi, pi]: continue from the previous angle by the
     # shortest way round, so a pendulum that swings over the top keeps counting.
-    beta = (
-        reading if run.beta is None else run.beta + math.remainder(reading - run.beta, 2 * math.pi)
-    )
+    beta = reading
+    if run.beta is not None:
+        beta = run.beta + math.remainder(reading - run.beta, 2.0 * math.pi)
     run.beta = beta
     u = s.applied[0] if s.applied else math.nan
     return (t, u, s.counts[0][-1] * 2.0 * math.pi / FURUTA_ARM_COUNTS_PER_REV, beta)
@@ -800,37 +839,7 @@ def _state_names(kind: str) -> tuple[str, ...]:
     return tuple(STATE_NAMES)
 
 
-def _format_row(row: Sequence[float]) -> str:
-    # repr of a float is the shortest text that reads back to the same number.
-    return ",".join(repr(float(v)) for v in row)
-
-
-def write_csv_atomically(
-    path: Path, columns: Sequence[str], rows: Iterable[Sequence[float]]
-) -> None:
-    """Write a CSV via a temporary file in the same directory and a rename, so that a
-    reader never sees half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
-            f.write(",".join(columns) + "\n")
-            for row in rows:
-                f.write(_format_row(row) + "\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def export_csv(
-    paths: Sequence[str | Path],
-    directory: str | Path,
-    *,
-    progress: Callable[[FileReport], None] | None = None,
-) -> ExportResult:
+def export_csv(paths: Sequence[str | Path], directory: str | Path) -> ExportResult:
     """Write the run-file CSVs of a logged run.
 
     Per rig in the run, ``<rig>.csv`` from the Sensors messages, one row per tick:
@@ -845,18 +854,17 @@ def export_csv(
     and ``state.csv``, ``t`` and the estimator's state (``STATE_NAMES`` of the rig's
     model) from the State messages. ``t`` is the simulation time when the header has
     one, else the monotonic time since the rig's first Sensors or State message [s].
-    Were there several rigs (rig ids or kinds) in the files, the names are prefixed
-    ``<rig_id>-`` and the state file is ``<rig_id>-<rig>-state.csv``.
+    Were there several rigs (rig ids or kinds) in the files, the names are
+    ``<rig_id>-<rig>.csv`` and ``<rig_id>-<rig>-state.csv``.
 
     Parameters
     ----------
     paths : sequence of str or Path
         The run's MCAP files in order (a rotated run has several).
     directory : str or Path
-        Where the CSVs go (created if missing). Each is written via a temporary file and
-        a rename; nothing is written unless the whole run was read.
-    progress : callable, optional
-        Called with each file's report once it is read.
+        Where the CSVs go (created if missing). Rows stream into temporary files that
+        are renamed into place once the whole run has been read: a failed export
+        leaves nothing behind, and memory does not grow with the run's length.
 
     Returns
     -------
@@ -865,18 +873,50 @@ def export_csv(
     Raises
     ------
     RunLogError
-        No files, a file that is not MCAP, or no Sensors messages in the run.
+        No files, a file that is missing or not MCAP, or no Sensors messages in the run.
     """
     if not paths:
         raise RunLogError("no run files given")
+    directory = Path(directory)
+    existed = directory.exists()
     result = ExportResult()
-    contexts: dict[str, _RigIdContext] = {}
     runs: dict[tuple[str, str], _RigRun] = {}
+    try:
+        _export_rows(paths, directory, result, runs)
+        _commit(directory, result, runs)
+    except BaseException:
+        for run in runs.values():
+            run.rig_csv.discard()
+            run.state_csv.discard()
+        if not existed and directory.is_dir() and not any(directory.iterdir()):
+            directory.rmdir()
+        raise
+    return result
+
+
+def _export_rows(
+    paths: Sequence[str | Path],
+    directory: Path,
+    result: ExportResult,
+    runs: dict[tuple[str, str], _RigRun],
+) -> None:
+    contexts: dict[str, _RigIdContext] = {}
     sensor_ticks = SequenceTracker()
     topics: set[str] = set()
 
     def skip(reason: str) -> None:
         result.skipped[reason] = result.skipped.get(reason, 0) + 1
+
+    def rig_run(rig_id: str, kind: str) -> _RigRun:
+        run = runs.get((rig_id, kind))
+        if run is None:
+            run = runs[(rig_id, kind)] = _RigRun(
+                rig_id,
+                kind,
+                _CsvSink(directory, RIG_COLUMNS[kind]),
+                _CsvSink(directory, ("t", *_state_names(kind))),
+            )
+        return run
 
     for message in iter_logged(paths, result.reports):
         topics.add(message.key)
@@ -896,9 +936,7 @@ def export_csv(
         if isinstance(body, Status) and message.key == ctx.keys.status:
             ctx.pendulum_zero = float(body.pendulum_zero or 0.0) if body.zeroed else 0.0
         elif isinstance(body, Sensors) and message.key == ctx.keys.sensors:
-            run = runs.get((rig_id, body.rig))
-            if run is None:
-                run = runs[(rig_id, body.rig)] = _RigRun(rig_id, body.rig)
+            run = rig_run(rig_id, body.rig)
             if not run.epochs or run.epochs[-1] != body.epoch:
                 run.epochs.append(body.epoch)
             t = _time(header, ctx)
@@ -909,25 +947,20 @@ def export_csv(
             if row is None:
                 skip(f"{body.rig} sensors of the wrong shape")
                 continue
-            run.rig_rows.append(row)
+            run.rig_csv.write(row)
             sensor_ticks.observe(message.key, header)
         elif isinstance(body, State) and message.key == ctx.keys.state:
-            run = runs.get((rig_id, body.rig))
-            if run is None:
-                run = runs[(rig_id, body.rig)] = _RigRun(rig_id, body.rig)
-            if len(body.x) != len(_state_names(body.rig)):
+            run = rig_run(rig_id, body.rig)
+            if len(body.x) != len(run.state_csv.columns) - 1:
                 skip(f"{body.rig} state of the wrong length")
                 continue
-            run.state_rows.append((_time(header, ctx), *body.x))
+            run.state_csv.write((_time(header, ctx), *body.x))
         else:
             skip("unexpected message type")
 
-    if progress is not None:
-        for report in result.reports:
-            progress(report)
-    names = ", ".join(str(p) for p in paths)
-    if not any(run.rig_rows for run in runs.values()):
-        if not any(t.endswith("/sensors") for t in topics):
+    if not any(run.rig_csv.rows for run in runs.values()):
+        names = ", ".join(str(p) for p in paths)
+        if not any((rig := rig_of(t)) and t == RigKeys(rig).sensors for t in topics):
             raise RunLogError(f"{names}: no sensors channel (pendulab/<rig>/sensors) in the run")
         raise RunLogError(f"{names}: no readable Sensors messages in the run")
     for report in result.reports:
@@ -939,10 +972,11 @@ def export_csv(
             f"{sensor_ticks.gaps} gaps"
         )
 
-    with_data = [run for run in runs.values() if run.rig_rows or run.state_rows]
-    plain = len(with_data) == 1
-    directory = Path(directory)
-    for run in with_data:
+
+def _commit(directory: Path, result: ExportResult, runs: dict[tuple[str, str], _RigRun]) -> None:
+    with_rows = [run for run in runs.values() if run.rig_csv.rows or run.state_csv.rows]
+    plain = len(with_rows) == 1
+    for run in with_rows:
         if len(run.epochs) > 1:
             result.warnings.append(
                 f"{run.rig_id}: the acquisition restarted {len(run.epochs) - 1} times "
@@ -950,15 +984,8 @@ def export_csv(
             )
         rig_name = f"{run.kind}.csv" if plain else f"{run.rig_id}-{run.kind}.csv"
         state_name = "state.csv" if plain else f"{run.rig_id}-{run.kind}-state.csv"
-        outputs = (
-            (rig_name, RIG_COLUMNS[run.kind], run.rig_rows),
-            (state_name, ("t", *_state_names(run.kind)), run.state_rows),
-        )
-        for name, columns, rows in outputs:
-            if not rows:
-                continue
-            path = directory / name
-            write_csv_atomically(path, columns, rows)
-            result.written[name] = path
-            result.rows[name] = len(rows)
-    return result
+        for name, sink in ((rig_name, run.rig_csv), (state_name, run.state_csv)):
+            if sink.rows:
+                sink.commit(directory / name)
+                result.written[name] = directory / name
+                result.rows[name] = sink.rows

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import math
+import signal
 import time
 from pathlib import Path
 
@@ -50,6 +51,12 @@ def stop_logging(rig: RigProcesses) -> m.Health:
 
 def decoded(messages: list[LoggedMessage], key: str, kind: type[m.Message]) -> list:
     return [m.decode(x.payload, kind) for x in messages if x.key == key]
+
+
+def read_csv(path: Path) -> tuple[list[str], list[list[float]]]:
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    return rows[0], [[float(v) for v in row] for row in rows[1:]]
 
 
 def test_the_log_holds_every_tick_of_a_30_s_run(tmp_path: Path) -> None:
@@ -124,19 +131,29 @@ def test_a_killed_logger_loses_at_most_its_last_second(tmp_path: Path) -> None:
 
 
 def test_export_of_a_short_rotated_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Started by command, junk on the command key, stopped by SIGTERM, then exported."""
     junk = b"\xc1 not msgpack"
-    with RigProcesses(tmp_path, services=[*CORE, "logger"], extra_config="rotate_mb = 0.1") as rig:
+    config = "rotate_mb = 0.1\nautostart = false"
+    with RigProcesses(tmp_path, services=[*CORE, "logger"], extra_config=config) as rig:
         start_rig_with_logger(rig)
-        rig.wait_for(lambda: acquisition_tick(rig) >= 1500, 120, "1.5 s of ticks")
+        rig.wait_for(lambda: logger_info(rig).get("logging") == 0, 10, "the logger's health")
+        assert latest_run(tmp_path / "runs", "test") == []
+        rig.operator("log", m.OperatorLog(action="start"))
+        rig.wait_for(lambda: logger_info(rig).get("logging") == 1, 20, "the logger to start")
+        first_tick = acquisition_tick(rig)
+        rig.wait_for(lambda: acquisition_tick(rig) >= first_tick + 1500, 120, "1.5 s of ticks")
         rig.put_raw(rig.keys.operator("log"), junk)  # neither a command nor a message
         rig.wait_for(lambda: logger_info(rig).get("undecodable", 0) >= 1, 10, "the junk")
-        health = stop_logging(rig)
+        health = rig.health("logger")
+        rig.kill("logger", signal.SIGTERM)  # finishes the file on its way out
         keys = rig.keys
     assert health.info["undecodable"] == 1 and health.dropped.get("decode", 0) >= 1
     files = latest_run(tmp_path / "runs", "test")
-    assert len(files) >= 2 and health.info["files"] == len(files)
+    assert len(files) >= 2
     messages, reports = read_logged(files)
     assert all(r.finished for r in reports)
+    start = m.decode(messages[0].payload, m.OperatorLog)[1]
+    assert messages[0].key == keys.operator("log") and start.action == "start"
     [stored_junk] = [x for x in messages if x.payload == junk]
     assert stored_junk.key == keys.operator("log")
     assert stored_junk.publish_time == stored_junk.log_time
@@ -164,7 +181,22 @@ def test_export_of_a_short_rotated_run(tmp_path: Path, capsys: pytest.CaptureFix
     np.testing.assert_allclose(rows, [[h.sim_t, *s.x] for h, s in states], rtol=0, atol=1e-12)
 
 
-def read_csv(path: Path) -> tuple[list[str], list[list[float]]]:
-    with path.open(newline="") as f:
-        rows = list(csv.reader(f))
-    return rows[0], [[float(v) for v in row] for row in rows[1:]]
+def test_logger_health_reports_write_errors_and_sequence_gaps(tmp_path: Path) -> None:
+    (tmp_path / "runs").write_text("a file where the run directory belongs")
+    with RigProcesses(tmp_path, services=["logger"]) as rig:
+        rig.start("logger")  # autostart fails: no directory
+        rig.wait_for(lambda: logger_info(rig).get("write_errors") == 1, 10, "the error")
+        assert logger_info(rig)["logging"] == 0
+        (tmp_path / "runs").unlink()
+        rig.operator("log", m.OperatorLog(action="start"))  # tries again, and succeeds
+        rig.wait_for(lambda: logger_info(rig).get("logging") == 1, 20, "the logger to start")
+        # One publisher's numbers on one key: 0, 1, 5 (three missing), then a restart.
+        key = rig.keys.operator("rearm")
+        for seq, t in ((0, 1.0), (1, 2.0), (5, 3.0), (0, 4.0), (1, 5.0)):
+            rig.put_raw(key, m.encode(m.OperatorRearm(), seq=seq, src="pendant", t=t))
+        rig.wait_for(lambda: logger_info(rig).get("restarts") == 1, 10, "the restart")
+        info = logger_info(rig)
+        assert (info["gaps"], info["missed"], info["reordered"]) == (1, 3, 0)
+        assert rig.procs["logger"].poll() is None
+    assert len(latest_run(tmp_path / "runs", "test")) == 1
+    assert f"sequence gap on {key} from pendant: 3 missing" in rig.log("logger")

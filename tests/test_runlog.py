@@ -487,3 +487,47 @@ def test_export_reads_what_an_unfinished_file_holds(
     assert "unfinished" in err
     _, rows = read_csv(tmp_path / "csv" / "hbridge.csv")
     assert [r[0] for r in rows] == pytest.approx([k * 1e-3 for k in range(20)])
+
+
+def test_the_header_is_read_even_when_the_body_is_not_a_known_message() -> None:
+    doc = {"v": 1, "type": "future.thing", "seq": 3, "t": 2.0, "sim_t": None, "src": "x"}
+    payload = m.msgpack.packb({**doc, "whatever": [1, {"nested": b"\x00"}]})
+    with pytest.raises(m.MessageError):
+        m.decode_any(payload)
+    assert peek_header(payload) == m.Header(seq=3, t=2.0, sim_t=None, src="x", type="future.thing")
+
+
+def test_a_flood_of_distinct_keys_moves_on_to_a_new_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from pendulab import runlog
+
+    monkeypatch.setattr(runlog, "_MAX_CHANNELS", 3)  # MCAP's limit is 65535
+    rec = recorder(tmp_path)
+    run = rec.start(STARTED)
+    keys = [f"{KEYS.prefix}/flood/{k}" for k in range(7)]
+    for key in keys:
+        rec.record(key, b"\x01", 1.0)
+    rec.stop()
+    assert len(run.files) == 3
+    logged, reports = read_logged(run.files)
+    assert [x.key for x in logged] == keys and all(r.finished for r in reports)
+
+
+def test_several_rigs_in_one_log_get_one_file_each(tmp_path: Path) -> None:
+    rec = recorder(tmp_path)
+    run = rec.start(STARTED)
+    for rig_id in ("rigA", "rigB"):
+        keys = RigKeys(rig_id)
+        for tick in range(3):
+            sensors = m.encode(hbridge_sensors(tick, (1, 2, 3)), seq=tick, src="acquisition")
+            rec.record(keys.sensors, sensors, 1.0 + tick)
+            state = m.encode(hbridge_state(tick), seq=tick, src="estimator")
+            rec.record(keys.state, state, 1.0 + tick)
+    rec.stop()
+    out = tmp_path / "csv"
+    out.mkdir()
+    result = export_csv(run.files, out)
+    expected = {f"{r}-hbridge{s}.csv" for r in ("rigA", "rigB") for s in ("", "-state")}
+    assert set(result.written) == expected == {p.name for p in out.iterdir()}
+    assert set(result.rows.values()) == {3}
