@@ -87,7 +87,7 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def services_run(seconds: float) -> dict[str, object]:
+def services_run(seconds: float, watchdog_ms: float) -> dict[str, object]:
     """Run the services in real time and collect the acquisition's latency figures."""
     tmp = Path(tempfile.mkdtemp(prefix="pendulab-bench-"))
     saved = {
@@ -95,7 +95,10 @@ def services_run(seconds: float) -> dict[str, object]:
         "zeroing": {"origin": [0.0, 0.0], "axis_lengths": [0.5, 0.4], "pendulum_zero": 0.0},
     }  # fmt: skip
     (tmp / "supervisor-state.json").write_text(json.dumps(saved))
-    extra = "[acquisition]\nstart_x = 0.0\nstart_y = 0.0\nstart_angle_deg = 10.0\n"
+    extra = (
+        "[acquisition]\nstart_x = 0.0\nstart_y = 0.0\nstart_angle_deg = 10.0\n"
+        f"watchdog_ms = {watchdog_ms}\n"
+    )
     with RigProcesses(tmp, timing="realtime", extra_config=extra) as rig:
         rig.start()
         rig.operator("rearm", m.OperatorRearm())
@@ -129,9 +132,12 @@ def services_run(seconds: float) -> dict[str, object]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument(
+        "--watchdog-ms", type=float, default=20.0, help="acquisition watchdog for the run"
+    )
     args = parser.parse_args()
     ring = bare_ring(min(args.seconds, 20.0)) * 1e6
-    run = services_run(args.seconds)
+    run = services_run(args.seconds, args.watchdog_ms)
     print(f"{args.seconds:g} s at 1 kHz, H-bridge, real time, 2-core machine\n")
     print("| path | p50 us | p99 us | max us |")
     print("|---|---:|---:|---:|")
@@ -153,7 +159,10 @@ def main() -> None:
     )
     print("CPU per service (fraction of one core): " + ", ".join(
         f"{s} {c:.2f}" for s, c in run["cpu"].items()))  # fmt: skip
-    print(f"supervisor still armed at the end: {run['still_armed']} {run['fault']}")
+    print(
+        f"acquisition watchdog {args.watchdog_ms:g} ms; supervisor still armed at the end: "
+        f"{run['still_armed']} {run['fault']}"
+    )
 
 
 if __name__ == "__main__":

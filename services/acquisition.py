@@ -99,6 +99,7 @@ class HBridgeBackend:
     n_inputs: int = 2
     tick: int = -1
     held_angle: float | None = None
+    held_at: tuple[float, float] = (0.0, 0.0)
     push: float = 0.0  # the hand's torque towards a stop [N m]
 
     @property
@@ -114,9 +115,12 @@ class HBridgeBackend:
             impulse = self.push * self.control_period
             self.rig_model.apply_impulse(np.array([0.0, 0.0, impulse]))
         frame, switches = self.rig_model.step(command)
-        if self.held_angle is not None:  # the operator's hand keeps the pendulum still
+        if self.held_angle is not None:
+            # The operator's hand keeps the pendulum still, and with it the carriage: the
+            # pendulum's pivot is on the carriage, so a held pendulum holds the carriage.
             z = self.rig_model.emulator.state
-            z[5], z[2] = self.held_angle, 0.0
+            z[5], z[3], z[4] = self.held_angle, self.held_at[0], self.held_at[1]
+            z[0] = z[1] = z[2] = 0.0
         self.tick += 1
         return Sensors(
             rig="hbridge",
@@ -131,7 +135,8 @@ class HBridgeBackend:
     def disturb(self, kind: str, scale: float) -> None:
         p = self.rig_model.params
         if kind == "hold":
-            self.held_angle = float(self.rig_model.emulator.state[5])
+            z = self.rig_model.emulator.state
+            self.held_angle, self.held_at = float(z[5]), (float(z[3]), float(z[4]))
         elif kind == "release":
             self.held_angle, self.push = None, 0.0
         elif kind in ("push_low", "push_high"):
@@ -206,7 +211,7 @@ def make_backend(rt: Runtime) -> Backend:
         )
         backend = HBridgeBackend(HBridgeRig(emu, geometry), epoch)
         if acq.hold_pendulum:
-            backend.held_angle = angle
+            backend.held_angle, backend.held_at = angle, (acq.start_x, acq.start_y)
         return backend
     emu_f = FurutaEmulator(
         p, state=np.array([0.0, angle, 0.0, 0.0]), control_period=cfg.control_period

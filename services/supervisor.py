@@ -113,6 +113,7 @@ async def run(rt: Runtime) -> None:
     published_changes = -1
     saved: str | None = None
     last_status = 0.0
+    skipped = 0
 
     def publish_actuator() -> None:
         nonlocal pending, deadline
@@ -136,6 +137,47 @@ async def run(rt: Runtime) -> None:
             write_atomically(path, text)
             saved = text
 
+    def handle(key: str, payload: bytes, now: float) -> None:
+        nonlocal pending, deadline
+        if key == k.state:
+            got = rt.decode(payload, State, fresh_state)
+            if got is None:
+                return
+            if got[1].rig != rt.cfg.rig:
+                rt.counters.drop("rig", f"{got[1].rig} state on a {rt.cfg.rig} rig")
+                return
+            if pending is not None:
+                publish_actuator()  # a new tick overtook the old one
+            sup.on_state(got[1], now)
+            rt.ticks.mark()
+            if sup.needs_request and not sup.has_request():
+                pending, deadline = sup.tick, now + sup.settings.request_timeout
+            else:
+                publish_actuator()
+        elif key == k.request:
+            got_r = rt.decode(payload, Request, fresh_request)
+            if got_r is None:
+                return
+            sup.on_request(got_r[1])
+            if pending is not None and sup.has_request():
+                publish_actuator()
+        elif key in operator_types:
+            got_o = rt.decode(payload, operator_types[key])
+            if got_o is None:
+                return
+            body = got_o[1]
+            if isinstance(body, OperatorMode):
+                sup.request_mode(body.mode)
+            elif isinstance(body, OperatorZeroingSpeed):
+                sup.set_zeroing_speed(body.rpm)
+            elif isinstance(body, OperatorSetpoint):
+                sup.set_setpoint(body.x, body.y)
+            elif isinstance(body, OperatorEStop):
+                sup.estop(body.reason)
+                publish_actuator()
+            elif isinstance(body, OperatorRearm):
+                sup.rearm()
+
     publish_status(force=True)
     rt.ready()
     while True:
@@ -155,47 +197,23 @@ async def run(rt: Runtime) -> None:
                     publish_actuator()  # latched: tell the acquisition at once
             publish_status(force=now - last_status >= STATUS_PERIOD)
             continue
-        key, payload, _ = item
-        if key == k.state:
-            got = rt.decode(payload, State, fresh_state)
-            if got is None:
+        # Behind? Take everything queued; of the states only the newest matters (the
+        # controller answers the newest, and an old tick's command is no use now).
+        batch = [item, *inbox.drain()]
+        newest_state = max((i for i, it in enumerate(batch) if it[0] == k.state), default=-1)
+        for index, (key, payload, _) in enumerate(batch):
+            if key == k.state and index != newest_state:
+                skipped += 1
                 continue
-            if got[1].rig != rt.cfg.rig:
-                rt.counters.drop("rig", f"{got[1].rig} state on a {rt.cfg.rig} rig")
-                continue
-            if pending is not None:
-                publish_actuator()  # a new tick overtook the old one
-            sup.on_state(got[1], now)
-            rt.ticks.mark()
-            if sup.needs_request and not sup.has_request():
-                pending, deadline = sup.tick, now + sup.settings.request_timeout
-            else:
-                publish_actuator()
-        elif key == k.request:
-            got_r = rt.decode(payload, Request, fresh_request)
-            if got_r is None:
-                continue
-            sup.on_request(got_r[1])
-            if pending is not None and sup.has_request():
-                publish_actuator()
-        elif key in operator_types:
-            got_o = rt.decode(payload, operator_types[key])
-            if got_o is None:
-                continue
-            body = got_o[1]
-            if isinstance(body, OperatorMode):
-                sup.request_mode(body.mode)
-            elif isinstance(body, OperatorZeroingSpeed):
-                sup.set_zeroing_speed(body.rpm)
-            elif isinstance(body, OperatorSetpoint):
-                sup.set_setpoint(body.x, body.y)
-            elif isinstance(body, OperatorEStop):
-                sup.estop(body.reason)
-                publish_actuator()
-            elif isinstance(body, OperatorRearm):
-                sup.rearm()
+            handle(key, payload, now)
         publish_status()
-        rt.info.update({"late_requests": float(sup.late_requests), "armed": float(sup.armed)})
+        rt.info.update(
+            {
+                "late_requests": float(sup.late_requests),
+                "armed": float(sup.armed),
+                "skipped_states": float(skipped),
+            }
+        )
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -646,6 +646,7 @@ class Launcher:
                 )
                 self._announce(settings)
                 try:
+                    self._start_logger_first()
                     self._loop()
                 finally:
                     self._stop_all()
@@ -679,6 +680,24 @@ class Launcher:
     def _on_health(self, sample: zenoh.Sample) -> None:
         name = str(sample.key_expr).rsplit("/", 1)[-1]
         self._events.put(("health", name, True, sample.payload.to_bytes()))
+
+    def _start_logger_first(self) -> None:
+        """Start the logger and wait for it, so that the log holds the run from tick 0."""
+        record = self.records.get("logger")
+        if record is None:
+            return
+        now = time.monotonic()
+        action = record.due(now)
+        if action is not None:
+            self._act(record, action, now)
+        deadline = now + 30.0
+        while not self._signals and time.monotonic() < deadline:
+            now = time.monotonic()
+            self._reap(record, now)
+            self._drain_events(now)
+            if record.phase is Phase.ALIVE or record.phase is not Phase.STARTING:
+                return
+            time.sleep(POLL_INTERVAL)
 
     def _loop(self) -> None:
         next_status = time.monotonic() + self.status_every

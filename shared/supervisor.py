@@ -456,7 +456,7 @@ class Supervisor:
     soft_active: tuple[str, ...] = ()
     state: State | None = None
     state_time: float = -math.inf
-    request: Request | None = None
+    _requests: dict[int, Request] = field(default_factory=dict)
     tick: int = -1
     epoch: int | None = None
     changes: int = 0
@@ -607,14 +607,34 @@ class Supervisor:
         self.state = state
         self.state_time = now
         self.tick = state.tick
+        self._prune_requests()
         # The acquisition's own watchdog latched 0 V. Readings still in flight when a
         # re-arm reached both services carry the old flag: give it 200 ticks to clear.
         if state.watchdog_tripped and self.armed and state.tick > self._rearm_tick + 200:
             self.trip("acquisition watchdog tripped (no actuator command in time): re-arm")
 
     def on_request(self, request: Request) -> None:
-        """Take the controller's request (used only if it is for the latest tick)."""
-        self.request = request
+        """Take a controller request.
+
+        Requests are kept by tick for a few ticks: the controller may answer tick
+        ``k + 1`` before this supervisor has read state ``k + 1``, and the request for
+        ``k`` must not be lost to it.
+        """
+        self._requests[request.tick] = request
+        self._prune_requests()
+
+    def _prune_requests(self) -> None:
+        # Only ticks near the latest state's matter; an acquisition restart starts the
+        # ticks again from zero, so "near" is both ways.
+        far = [t for t in self._requests if abs(t - self.tick) > 8]
+        for t in far:
+            del self._requests[t]
+
+    @property
+    def request(self) -> Request | None:
+        """The newest request for the latest state's tick or earlier."""
+        ticks = [t for t in self._requests if t <= self.tick]
+        return self._requests[max(ticks)] if ticks else None
 
     # -- outputs -----------------------------------------------------------------------
 
