@@ -87,7 +87,7 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def services_run(seconds: float, watchdog_ms: float) -> dict[str, object]:
+def services_run(seconds: float, watchdog_ms: float, tolerant: bool) -> dict[str, object]:
     """Run the services in real time and collect the acquisition's latency figures."""
     tmp = Path(tempfile.mkdtemp(prefix="pendulab-bench-"))
     saved = {
@@ -99,7 +99,15 @@ def services_run(seconds: float, watchdog_ms: float) -> dict[str, object]:
         "[acquisition]\nstart_x = 0.0\nstart_y = 0.0\nstart_angle_deg = 10.0\n"
         f"watchdog_ms = {watchdog_ms}\n"
     )
-    with RigProcesses(tmp, timing="realtime", extra_config=extra) as rig:
+    # The emulated deployment's setting for a shared machine (deploy/*.toml).
+    supervisor_extra = (
+        "max_request_age_ticks = 50\nstate_timeout_ms = 250.0\nrequest_timeout_ms = 0.5"
+        if tolerant
+        else ""
+    )
+    with RigProcesses(
+        tmp, timing="realtime", extra_config=extra, supervisor_extra=supervisor_extra
+    ) as rig:
         rig.start()
         rig.operator("rearm", m.OperatorRearm())
         rig.wait_for(lambda: rig.status().armed, 10, "re-arm")
@@ -135,9 +143,15 @@ def main() -> None:
     parser.add_argument(
         "--watchdog-ms", type=float, default=20.0, help="acquisition watchdog for the run"
     )
+    parser.add_argument(
+        "--tolerant",
+        action="store_true",
+        help="supervisor: requests held up to 50 ticks, state timeout 250 ms (the emulated "
+        "deployment's settings for a shared machine)",
+    )
     args = parser.parse_args()
     ring = bare_ring(min(args.seconds, 20.0)) * 1e6
-    run = services_run(args.seconds, args.watchdog_ms)
+    run = services_run(args.seconds, args.watchdog_ms, args.tolerant)
     print(f"{args.seconds:g} s at 1 kHz, H-bridge, real time, 2-core machine\n")
     print("| path | p50 us | p99 us | max us |")
     print("|---|---:|---:|---:|")

@@ -77,6 +77,7 @@ def make_supervisor(rt: Runtime) -> Supervisor:
         state_timeout=scale * sc.state_timeout_ms / 1e3,
         request_timeout=scale * sc.request_timeout_ms / 1e3,
         pendulum_zeroing=sc.pendulum_zeroing,
+        max_request_age=sc.max_request_age_ticks,
     )
     sup = Supervisor(settings, p, zeroing_speed_rpm=sc.zeroing_speed_rpm)
     path = state_file(rt)

@@ -94,7 +94,9 @@ class SupervisorConfig:
     #: Longest gap in state messages while moving [ms].
     state_timeout_ms: float = 20.0
     #: Longest wait for the controller's request after a state [ms].
-    request_timeout_ms: float = 3.0
+    request_timeout_ms: float = 0.5
+    #: Oldest controller request still applied, in ticks (then 0 V and a fault).
+    max_request_age_ticks: int = 2
     #: Pendulum zeroing: "rest" (mark the still hanging position) or "stops" (sec. 6.3:
     #: the operator turns the pendulum onto its -45 and +225 degree stops).
     pendulum_zeroing: str = "rest"
@@ -234,6 +236,7 @@ def _validate(cfg: RigConfig) -> RigConfig:
         ("supervisor.soft_margin", 0 < cfg.supervisor.soft_margin < 0.5),
         ("supervisor.state_timeout_ms", cfg.supervisor.state_timeout_ms > 0),
         ("supervisor.request_timeout_ms", cfg.supervisor.request_timeout_ms > 0),
+        ("supervisor.max_request_age_ticks", 0 <= cfg.supervisor.max_request_age_ticks <= 1000),
         ("logger.rotate_mb", cfg.logger.rotate_mb > 0),
         ("dashboard.port", 0 <= cfg.dashboard.port <= 65535),
     ]

@@ -626,7 +626,8 @@ class Supervisor:
     def _prune_requests(self) -> None:
         # Only ticks near the latest state's matter; an acquisition restart starts the
         # ticks again from zero, so "near" is both ways.
-        far = [t for t in self._requests if abs(t - self.tick) > 8]
+        keep = self.settings.max_request_age + 8
+        far = [t for t in self._requests if abs(t - self.tick) > keep]
         for t in far:
             del self._requests[t]
 

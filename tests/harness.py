@@ -39,13 +39,21 @@ def free_port() -> int:
 
 
 def write_config(
-    directory: Path, *, rig: str, port: int, timing: str = "lockstep", extra: str = ""
+    directory: Path,
+    *,
+    rig: str,
+    port: int,
+    timing: str = "lockstep",
+    extra: str = "",
+    supervisor_extra: str = "",
 ) -> Path:
     """A deployment configuration for a test run on ``port``."""
     rate = 1000.0 if rig == "hbridge" else 200.0
     timeouts = "state_timeout_ms = 20.0\nrequest_timeout_ms = 3.0"
     if rig == "furuta":
         timeouts = "state_timeout_ms = 15.0\nrequest_timeout_ms = 4.0"
+    if "state_timeout_ms" in supervisor_extra:
+        timeouts = ""
     text = f"""
 rig_id = "test"
 rig = "{rig}"
@@ -60,6 +68,7 @@ rate_hz = {rate}
 zeroing_speed_rpm = 150.0
 {timeouts}
 state_file = "{directory / "supervisor-state.json"}"
+{supervisor_extra}
 [logger]
 directory = "{directory / "runs"}"
 {extra}
@@ -102,12 +111,15 @@ class RigProcesses:
 
     def __init__(
         self, tmp: Path, *, rig: str = "hbridge", timing: str = "lockstep",
-        services: Iterable[str] = CORE, extra_config: str = "",
+        services: Iterable[str] = CORE, extra_config: str = "", supervisor_extra: str = "",
     ) -> None:  # fmt: skip
         self.tmp = tmp
         self.rig = rig
         self.port = free_port()
-        self.config = write_config(tmp, rig=rig, port=self.port, timing=timing, extra=extra_config)
+        self.config = write_config(
+            tmp, rig=rig, port=self.port, timing=timing, extra=extra_config,
+            supervisor_extra=supervisor_extra,
+        )  # fmt: skip
         self.keys = RigKeys("test")
         self.services = list(services)
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
