@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import gc
 import logging
-import math
 import os
 import signal
 import sys
@@ -296,8 +295,3 @@ async def _supervise(rt: Runtime, run: Callable[[Runtime], Awaitable[None]]) -> 
         tg.start_soon(stop_on_signal)
         tg.start_soon(rt.health_loop)
         tg.start_soon(body)
-
-
-def finite_or(value: float, default: float) -> float:
-    """``value`` if finite, else ``default``."""
-    return value if math.isfinite(value) else default

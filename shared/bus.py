@@ -17,9 +17,8 @@ import contextlib
 import logging
 import math
 import time
-from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any, TypeVar
+from typing import TypeVar
 
 import zenoh
 from pendulab import messages
@@ -269,16 +268,6 @@ def query_latest(
     return out
 
 
-def wait_for(predicate: Callable[[], bool], *, timeout: float, interval: float = 0.02) -> bool:
-    """Poll ``predicate`` until it is true or ``timeout`` passes (for set-up, not ticks)."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(interval)
-    return predicate()
-
-
 def alive_services(session: zenoh.Session, selector: str, *, timeout: float = 1.0) -> set[str]:
     """Names of the services whose liveliness tokens match ``selector``."""
     names = set()
@@ -286,11 +275,3 @@ def alive_services(session: zenoh.Session, selector: str, *, timeout: float = 1.
         if reply.ok is not None:
             names.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
     return names
-
-
-def close_quietly(things: Iterable[Any]) -> None:
-    """Undeclare Zenoh entities, ignoring those already gone."""
-    for thing in things:
-        # Shutting down: an entity that is already gone needs nothing more.
-        with contextlib.suppress(Exception):
-            thing.undeclare()
