@@ -97,7 +97,10 @@ async def run(rt: Runtime) -> None:
     actuator_pub = rt.publisher(rt.keys.actuator)
     status_pub = rt.publisher(rt.keys.status)
     k = rt.keys
-    inbox = rt.inbox(k.state, k.request, k.operator_all, capacity=64)
+    # Room for a long stall's backlog: when behind, the loop takes the newest state and
+    # every request (see below), so nothing queued is wasted, but a dropped request
+    # would read as a silent controller.
+    inbox = rt.inbox(k.state, k.request, k.operator_all, capacity=4096)
     fresh_state, fresh_request = (
         Freshness(rt.cfg.max_message_age),
         Freshness(rt.cfg.max_message_age),

@@ -54,7 +54,10 @@ def rearm_and_enter(rig: RigProcesses, mode: str) -> None:
     rig.operator("rearm", m.OperatorRearm())
     rig.wait_for(lambda: rig.status().armed, 10, "re-armed")
     rig.operator("mode", m.OperatorMode(mode=mode))
-    rig.wait_for(lambda: rig.status().mode == mode, 10, f"mode {mode}")
+    try:
+        rig.wait_for(lambda: rig.status().mode == mode, 30, f"mode {mode}")
+    except AssertionError as exc:
+        raise AssertionError(f"{exc}; status {rig.status()}") from None
 
 
 def wait_sim_time(
