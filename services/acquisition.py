@@ -183,12 +183,11 @@ class FurutaBackend:
     def disturb(self, kind: str, scale: float) -> None:
         if kind != "tap":
             return  # the Furuta pendulum swings itself up: no hand needed
-        if kind == "tap":
-            from pendulab.furuta_control import tap_impulse
+        from pendulab.furuta_control import tap_impulse
 
-            self.emulator.apply_impulse(
-                scale * tap_impulse(self.emulator.params, beta=float(self.emulator.state[1]))
-            )
+        self.emulator.apply_impulse(
+            scale * tap_impulse(self.emulator.params, beta=float(self.emulator.state[1]))
+        )
 
 
 def make_backend(rt: Runtime) -> Backend:

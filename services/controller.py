@@ -41,9 +41,10 @@ def build_laws(rig: str, p: Any, dt: float) -> dict[str, ControlLaw]:
         }
     from pendulab import furuta_control as fc
 
-    balance = fc.balance_law(p, fc.design_lqr(p, dt=dt))
+    design = fc.design_lqr(p, dt=dt)  # one design, two law objects (separate memory)
+    balance = fc.balance_law(p, design)
     swing = fc.SwitchingController(fc.EnergySwingUp(u_max=p.u_max), balance, control_period=dt)
-    return {"swingup": swing, "inverted": fc.balance_law(p, fc.design_lqr(p, dt=dt))}
+    return {"swingup": swing, "inverted": fc.balance_law(p, design)}
 
 
 def reference_for(mode: str, status: Status | None) -> np.ndarray | None:
