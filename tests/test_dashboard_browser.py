@@ -1,0 +1,166 @@
+"""The dashboard in a real browser against the real services in real time.
+
+Headless Chromium (Debian's ``chromium`` package, driven by Playwright; ``deploy/setup.sh``
+installs both) opens the page served by the dashboard service, which runs beside the
+acquisition, estimator, supervisor, controller and logger as separate processes on
+loopback Zenoh. The operator's journey: zero the rig and read the axis lengths, lift the
+pendulum, balance it inverted and watch its plot move, press the e-stop and see both
+supervised voltages at 0 V with the fault in words, re-arm; a service that dies shows
+dead and comes back. Screenshots go to ``artifacts/dashboard/``.
+
+The loop runs at 250 Hz here rather than the H-bridge's 1 kHz: on a two-core machine
+the services at 1 kHz take about 1.7 cores under a real-time policy, which leaves the
+software-rendered browser too little to answer a click in time. The dashboard's effect
+on the 1 kHz loop is measured by ``bench/dashboard_load.py``.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from harness import ROOT, RigProcesses, free_port
+from pendulab import messages as m
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+SHOTS = ROOT / "artifacts" / "dashboard"
+RATE_HZ = 250.0
+SERVICES = ("acquisition", "estimator", "supervisor", "controller", "logger", "dashboard")
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RigProcesses]:
+    tmp = tmp_path_factory.mktemp("dashboard")
+    port = free_port()
+    # Real time on a shared machine: the tolerant watchdogs of deploy/hbridge-emulated.toml.
+    extra = f"[acquisition]\nwatchdog_ms = 250.0\n[dashboard]\nport = {port}\n"
+    supervisor = "state_timeout_ms = 250.0\nrequest_timeout_ms = 0.5\nmax_request_age_ticks = 12"
+    with RigProcesses(
+        tmp,
+        timing="realtime",
+        rate=RATE_HZ,
+        services=SERVICES,
+        extra_config=extra,
+        supervisor_extra=supervisor,
+    ) as processes:
+        processes.start()
+        processes.dashboard_port = port  # type: ignore[attr-defined]
+        yield processes
+
+
+@pytest.fixture(scope="module")
+def page(rig: RigProcesses) -> Iterator[Any]:
+    from playwright.sync_api import sync_playwright
+
+    assert Path(CHROMIUM).exists(), f"{CHROMIUM} missing: run deploy/setup.sh (apt chromium)"
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
+        tab = browser.new_page(viewport={"width": 1400, "height": 1000})
+        tab.set_default_timeout(30_000)
+        tab.goto(f"http://127.0.0.1:{rig.dashboard_port}/")  # type: ignore[attr-defined]
+        tab.get_by_role("button", name="EMERGENCY STOP").wait_for(timeout=60_000)
+        yield tab
+        browser.close()
+
+
+def panel_text(page: Any) -> str:
+    return str(page.inner_text("body"))
+
+
+def wait_text(page: Any, pattern: str, timeout: float, what: str) -> re.Match[str]:
+    """Wait until the page's text matches ``pattern``; the match."""
+    deadline = time.monotonic() + timeout
+    text = ""
+    while time.monotonic() < deadline:
+        text = panel_text(page)
+        if found := re.search(pattern, text):
+            return found
+        time.sleep(0.25)
+    page.screenshot(path=str(SHOTS / f"timeout-{what.replace(' ', '-')}.png"))
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}; page says:\n{text}")
+
+
+def click(page: Any, label: str) -> None:
+    page.get_by_role("button", name=label, exact=True).click()
+
+
+def test_operator_zeroes_balances_stops_and_rearms_from_the_browser(
+    rig: RigProcesses, page: Any
+) -> None:
+    actuators = rig.record(rig.keys.actuator, m.Actuator)
+    wait_text(page, r"Mode:\s*idle · armed", 60, "the idle, armed rig")
+    page.screenshot(path=str(SHOTS / "01-start.png"))
+
+    # Zero: the supervisor drives to the four limit switches and centres the carriage.
+    click(page, "Zero")
+    wait_text(page, r"Mode:\s*zeroing", 20, "zeroing to start")
+    found = wait_text(page, r"Axis lengths:\s*X ([\d.]+) mm, Y ([\d.]+) mm", 150, "axis lengths")
+    assert float(found.group(1)) == pytest.approx(500.0, rel=0.01)  # the emulated travel
+    assert float(found.group(2)) == pytest.approx(400.0, rel=0.01)
+    wait_text(page, r"Position:\s*X [+-][\d.]+ mm", 10, "the live X/Y position")
+    page.screenshot(path=str(SHOTS / "02-zeroed.png"))
+
+    # Inverted: lift the pendulum, switch the mode on, let go; the plot moves.
+    click(page, "Lift upright and hold")
+    wait_text(page, r"theta_p = 1[78]\d\.\d deg", 10, "the pendulum upright")
+    click(page, "Inverted pendulum")
+    wait_text(page, r"Mode:\s*inverted · armed", 20, "inverted mode")
+    click(page, "Release")
+    time.sleep(3.0)
+    click(page, "Tap the pendulum")
+    plot = page.locator(".uplot", has_text="Pendulum angle")
+    before = plot.screenshot()
+    time.sleep(1.0)
+    after = plot.screenshot()
+    assert before != after, "the pendulum-angle plot did not change in 1 s"
+    found = wait_text(page, r"theta_p = ([\d.-]+) deg", 5, "the pendulum angle")
+    assert abs(float(found.group(1)) - 180.0) < 10.0, "not balanced upright"
+    status = rig.status()
+    assert status is not None and status.mode == "inverted" and status.armed, status
+    page.screenshot(path=str(SHOTS / "03-inverted.png"), full_page=True)
+
+    # E-stop: both supervised voltages at 0 V, the fault in words; nothing moves.
+    click(page, "EMERGENCY STOP")
+    wait_text(page, r"Supervised:\s*\+0\.00, \+0\.00 V", 10, "0 V supervised")
+    wait_text(page, r"Fault:\s*[^\n]*e-stop", 10, "the e-stop fault")
+    assert "NOT ARMED" in panel_text(page)
+    shown_at = time.monotonic()
+    time.sleep(0.5)
+    late = actuators.since(shown_at)
+    assert late and all(a.u == (0.0, 0.0) and not a.armed for a in late)
+    page.screenshot(path=str(SHOTS / "04-estop.png"))
+
+    # Re-arm: the fault clears and the rig waits in idle.
+    click(page, "Re-arm")
+    wait_text(page, r"Mode:\s*idle · armed", 10, "re-armed and idle")
+    assert "Fault:" not in panel_text(page)
+    page.screenshot(path=str(SHOTS / "05-rearmed.png"))
+
+
+def test_a_dead_service_shows_dead_and_recovers(rig: RigProcesses, page: Any) -> None:
+    wait_text(page, r"estimator\s+running", 20, "the estimator running")
+    rig.kill("estimator")
+    wait_text(page, r"estimator\s+dead", 15, "the estimator shown dead")
+    wait_text(page, r"No state:", 10, "the missing state said")
+    page.screenshot(path=str(SHOTS / "06-estimator-dead.png"), full_page=True)
+    click(page, "Idle")  # the page stays usable: a command still reaches the supervisor
+    rig.start("estimator")
+    wait_text(page, r"estimator\s+running", 30, "the estimator back")
+    found = wait_text(page, r"x = ([+-][\d.]+) mm", 10, "the state again")
+    assert math.isfinite(float(found.group(1)))
+    page.screenshot(path=str(SHOTS / "07-estimator-back.png"), full_page=True)
