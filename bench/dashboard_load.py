@@ -111,10 +111,13 @@ def main() -> None:
             pages = []
             for _ in range(args.browsers):
                 page = browser.new_page(viewport={"width": 1280, "height": 900})
+                # Under a real-time policy the 1 kHz services come first: on a two-core
+                # machine the browser may take minutes to load the page.
+                page.set_default_timeout(600_000)
                 page.goto(f"http://127.0.0.1:{port}/")
                 pages.append(page)
             for page in pages:
-                page.get_by_role("button", name="EMERGENCY STOP").wait_for(timeout=120_000)
+                page.get_by_role("button", name="EMERGENCY STOP").wait_for()
             time.sleep(2.0)
             label = f"+ dashboard, {args.browsers} browser page{'s' * (args.browsers != 1)}"
             results[label] = phase(rig, args.seconds, with_dash)

@@ -204,6 +204,7 @@ class Dashboard:
         self._plots: list[Any] = []
         self._rig_gui: list[Any] = []
         self._speed_synced = False
+        self._hand_buttons: dict[str, Any] = {}
         self._build_gui()
 
     # -- commands ----------------------------------------------------------------------
@@ -281,6 +282,7 @@ class Dashboard:
                 button.on_click(
                     lambda _, k=kind: self.send("disturbance", m.OperatorDisturbance(kind=k))
                 )
+                self._hand_buttons[kind] = button
 
         with gui.add_folder("Logging"):
             self.log_text = gui.add_markdown("")
@@ -323,7 +325,12 @@ class Dashboard:
                 )
                 self._plots.append(plot)
                 self._rig_gui.append(plot)
-        self.servo_folder.visible = rig == "hbridge"
+        # The Furuta rig zeroes by marking its rest (no drive, no speed), has no carriage
+        # to trace, and swings itself up: only the tap acts on it.
+        hbridge = rig == "hbridge"
+        self.servo_folder.visible = self.speed.visible = self.trace_seconds.visible = hbridge
+        for kind, button in self._hand_buttons.items():
+            button.visible = hbridge or kind == "tap"
 
     def _build_scene(self, rig: str) -> None:
         if self.rig_scene is not None:
@@ -451,7 +458,9 @@ class Dashboard:
             self._speed_synced = True
         if zv.warning:
             self.speed_warning.content = f"**Warning:** {zv.warning}"
-        self.speed_warning.visible = bool(zv.warning) or float(self.speed.value) > ZEROING_WARN_RPM
+        self.speed_warning.visible = self.speed.visible and (
+            bool(zv.warning) or float(self.speed.value) > ZEROING_WARN_RPM
+        )
         self.zero_progress.value = 100.0 * (1.0 if zv.zeroed and not zv.phase else zv.progress)
         lines = []
         if zv.phase:

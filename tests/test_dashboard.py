@@ -224,3 +224,48 @@ def test_segments_and_clicks() -> None:
     assert click_on_plane((0, 0, 1.0), (1.0, 0.0, -1.0)) == pytest.approx((1.0, 0.0))
     assert click_on_plane((0, 0, 1.0), (1.0, 0.0, 0.0)) is None  # parallel to the floor
     assert click_on_plane((0, 0, 1.0), (0.0, 0.0, 1.0)) is None  # looking up
+
+
+# ------------------------------------------------------------------- on the network
+
+
+def test_the_emulated_deployments_start_the_dashboard_on_loopback() -> None:
+    from pendulab import launcher
+
+    for rig in ("hbridge", "furuta"):
+        _, cfg = launcher.load_config(None, rig)
+        start, skipped = launcher.plan_services(list(cfg.services))
+        assert "dashboard" in start and not skipped
+        assert cfg.dashboard.host == "127.0.0.1"
+
+
+def test_rigs_are_discovered_by_their_services_liveliness() -> None:
+    import zenoh
+    from harness import free_port
+    from pendulab.bus import ZenohSettings
+    from pendulab.dashboard.app import discover_rigs
+    from pendulab.keys import RigKeys
+
+    port = free_port()
+    hub = zenoh.open(ZenohSettings(listen=(f"tcp/127.0.0.1:{port}",)).to_config())
+    other = zenoh.open(ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",)).to_config())
+    try:
+        tokens = [
+            other.liveliness().declare_token(RigKeys("lab-a").alive("estimator")),
+            other.liveliness().declare_token(RigKeys("lab-b").alive("supervisor")),
+        ]
+        found: list[str] = []
+        for _ in range(20):
+            found = discover_rigs(hub, timeout=0.5)
+            if len(found) == 2:
+                break
+        assert found == ["lab-a", "lab-b"]
+        tokens[0].undeclare()
+        for _ in range(20):
+            found = discover_rigs(hub, timeout=0.5)
+            if found == ["lab-b"]:
+                break
+        assert found == ["lab-b"]
+    finally:
+        other.close()
+        hub.close()

@@ -72,6 +72,12 @@ def page(rig: RigProcesses) -> Iterator[Any]:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
         tab = browser.new_page(viewport={"width": 1400, "height": 1000})
         tab.set_default_timeout(30_000)
+        frames: list[float] = []  # arrival times of the server's websocket messages
+        tab.on(
+            "websocket",
+            lambda ws: ws.on("framereceived", lambda _: frames.append(time.monotonic())),
+        )
+        tab.ws_frames = frames  # type: ignore[attr-defined]
         tab.goto(f"http://127.0.0.1:{rig.dashboard_port}/")  # type: ignore[attr-defined]
         tab.get_by_role("button", name="EMERGENCY STOP").wait_for(timeout=60_000)
         yield tab
@@ -106,6 +112,21 @@ def test_operator_zeroes_balances_stops_and_rearms_from_the_browser(
     wait_text(page, r"Mode:\s*idle · armed", 60, "the idle, armed rig")
     page.screenshot(path=str(SHOTS / "01-start.png"))
 
+    # The zeroing speed slider: above 150 rpm the thesis's warning shows (sec. 6.5), and
+    # the supervisor gets the new speed; back at 150 the warning goes.
+    assert "lose accuracy" not in panel_text(page)
+    slider = page.get_by_role("slider")
+    slider.focus()
+    for _ in range(10):  # 150 rpm (the test configuration) + 10 steps of 5
+        page.keyboard.press("ArrowRight")
+    wait_text(page, r"Warning:[^\n]*lose accuracy", 10, "the zeroing-speed warning")
+    rig.wait_for(lambda: rig.status().zeroing_speed_rpm == 200.0, 10, "200 rpm at the supervisor")
+    page.screenshot(path=str(SHOTS / "01b-speed-warning.png"))
+    for _ in range(10):
+        page.keyboard.press("ArrowLeft")
+    rig.wait_for(lambda: rig.status().zeroing_speed_rpm == 150.0, 10, "150 rpm at the supervisor")
+    rig.wait_for(lambda: "lose accuracy" not in panel_text(page), 10, "the warning gone")
+
     # Zero: the supervisor drives to the four limit switches and centres the carriage.
     click(page, "Zero")
     wait_text(page, r"Mode:\s*zeroing", 20, "zeroing to start")
@@ -123,6 +144,12 @@ def test_operator_zeroes_balances_stops_and_rearms_from_the_browser(
     click(page, "Release")
     time.sleep(3.0)
     click(page, "Tap the pendulum")
+    # At most one batch of changes per frame reaches the browser, whatever the tick rate.
+    frames = page.ws_frames
+    counted_from, n0 = time.monotonic(), len(frames)
+    time.sleep(3.0)
+    rate = (len(frames) - n0) / (time.monotonic() - counted_from)
+    assert 0 < rate <= 65, f"{rate:.0f} websocket messages/s to the browser"
     plot = page.locator(".uplot", has_text="Pendulum angle")
     before = plot.screenshot()
     time.sleep(1.0)
@@ -150,6 +177,14 @@ def test_operator_zeroes_balances_stops_and_rearms_from_the_browser(
     wait_text(page, r"Mode:\s*idle · armed", 10, "re-armed and idle")
     assert "Fault:" not in panel_text(page)
     page.screenshot(path=str(SHOTS / "05-rearmed.png"))
+
+    # Logging: stop, then start a new run; the page names the file being written.
+    first = wait_text(page, r"File:\s*(test-\S+\.mcap)", 10, "the log file").group(1)
+    click(page, "Stop logging")
+    wait_text(page, r"File:\s*not recording", 10, "logging stopped")
+    click(page, "Start logging")
+    second = wait_text(page, r"File:\s*(test-\S+\.mcap)", 10, "a new log file").group(1)
+    assert second != first
 
 
 def test_a_dead_service_shows_dead_and_recovers(rig: RigProcesses, page: Any) -> None:
