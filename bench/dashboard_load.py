@@ -46,7 +46,18 @@ CHROMIUM_FLAGS = [
 
 
 def phase(rig: RigProcesses, seconds: float, services: list[str]) -> dict[str, Any]:
-    """The loop's figures over the next ``seconds``."""
+    """The loop's figures over the next ``seconds``, from an armed rig in simple mode.
+
+    A stall of the machine can trip the supervisor in any phase; each phase therefore
+    starts re-armed, and says whether it ended armed.
+    """
+    if not rig.status().armed:
+        rig.operator("rearm", m.OperatorRearm())
+        rig.wait_for(lambda: rig.status().armed, 10, "re-arm")
+    if rig.status().mode != "simple":
+        rig.operator("mode", m.OperatorMode(mode="simple"))
+        rig.wait_for(lambda: rig.status().mode == "simple", 10, "simple mode")
+    time.sleep(1.0)
     cpu0 = {s: cpu_seconds(rig.procs[s].pid) for s in services}
     h0 = rig.health("acquisition")
     t0 = time.monotonic()
@@ -65,6 +76,7 @@ def phase(rig: RigProcesses, seconds: float, services: list[str]) -> dict[str, A
         "max_us": h1.info.get("latency_max_us", math.nan),
         "cpu": cpu,
         "armed": bool(status is not None and status.armed),
+        "fault": status.fault if status is not None else "no status",
     }
 
 
@@ -134,8 +146,9 @@ def main() -> None:
             f"| {r['p99_us'] / base['p99_us']:.2f} | {r['late_pct']:.1f} "
             f"| {'-' if dash_cpu is None else f'{dash_cpu:.2f}'} |"
         )
-    print("\nrig still armed after each phase: " + ", ".join(
-        f"{name}: {r['armed']}" for name, r in results.items()))  # fmt: skip
+    print("\nrig still armed after each phase:")
+    for name, r in results.items():
+        print(f"  {name}: {r['armed']}" + ("" if r["armed"] else f" ({r['fault']})"))
     if args.json:
         print(json.dumps(results, indent=2))
 

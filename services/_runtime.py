@@ -65,6 +65,8 @@ class Runtime:
         self.ticks = TickRate()
         self.started = time.monotonic()
         self.info: dict[str, float] = {}
+        #: One line for the operator in the health message (the logger's file).
+        self.detail = ""
         self.state = "starting"
         self._entities: list[Any] = []
         self._token: Any = None
@@ -154,6 +156,7 @@ class Runtime:
                     tick_rate=self.ticks.rate(),
                     state=self.state,
                     info=self.info,
+                    detail=self.detail,
                 )
             )
             await anyio.sleep(HEALTH_PERIOD)
@@ -225,8 +228,13 @@ def service_main(
     *,
     description: str = "",
     extra_args: Callable[[argparse.ArgumentParser], None] | None = None,
+    realtime: bool = True,
 ) -> int:
-    """Parse options, open Zenoh, run ``run(runtime)`` until a signal; return the exit code."""
+    """Parse options, open Zenoh, run ``run(runtime)`` until a signal; return the exit code.
+
+    ``realtime=False`` keeps a service that is no part of the loop (the dashboard) at
+    normal priority also in real-time timing.
+    """
     parser = common_parser(name, description or f"pendulab {name} service")
     if extra_args is not None:
         extra_args(parser)
@@ -244,7 +252,7 @@ def service_main(
     except (ConfigError, ValueError) as exc:
         print(f"pendulab-{name}: error: {exc}", file=sys.stderr)
         return 2
-    if cfg.timing.mode == "realtime":
+    if cfg.timing.mode == "realtime" and realtime:
         _try_realtime_priority(name)
     settings: ZenohSettings = cfg.zenoh
     with zenoh.open(settings.to_config()) as session:

@@ -134,9 +134,12 @@ class HBridgeBackend:
 
     def disturb(self, kind: str, scale: float) -> None:
         p = self.rig_model.params
-        if kind == "hold":
+        if kind in ("hold", "lift"):
+            # "lift": the operator raises the pendulum upright and holds it there, as
+            # before pressing inverted on the real rig (then "release" lets go).
             z = self.rig_model.emulator.state
-            self.held_angle, self.held_at = float(z[5]), (float(z[3]), float(z[4]))
+            angle = math.pi if kind == "lift" else float(z[5])
+            self.held_angle, self.held_at = angle, (float(z[3]), float(z[4]))
         elif kind == "release":
             self.held_angle, self.push = None, 0.0
         elif kind in ("push_low", "push_high"):
@@ -397,6 +400,8 @@ async def run(rt: Runtime) -> None:
     loop = Loop(rt, backend, actuator)
     thread = threading.Thread(target=loop.run, name="acquisition-loop", daemon=True)
     thread.start()
+    # Tells the dashboard whether the disturbance buttons act (they do only in emulation).
+    rt.info["emulated"] = float(rt.cfg.acquisition.backend != "daq")
     rt.ready()
     rt.log.info(
         "%s backend, %s at %.0f Hz, watchdog %.0f ms",

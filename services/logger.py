@@ -218,6 +218,12 @@ class LoggerService:
         """The health info."""
         return {**self.recorder.info(), "write_errors": float(self.write_errors)}
 
+    def detail(self) -> str:
+        """The file being written, for the operator (the health message's detail)."""
+        run = self.recorder.run
+        path = run.path if run is not None else None
+        return path.name if path is not None else "not recording"
+
 
 async def run(rt: Runtime) -> None:
     """The logger service."""
@@ -276,6 +282,7 @@ async def run(rt: Runtime) -> None:
         async with anyio.create_task_group() as tg:
             tg.start_soon(sync_loop)
             rt.info.update(service.info())
+            rt.detail = service.detail()
             rt.ready()
             while True:
                 await anyio.sleep(POLL_PERIOD)
@@ -286,6 +293,7 @@ async def run(rt: Runtime) -> None:
                         service.flush()
                         next_flush = now + FLUSH_PERIOD
                     rt.info.update(service.info())
+                    rt.detail = service.detail()
                     if not backlog.pending:
                         break
                     await anyio.lowlevel.checkpoint()

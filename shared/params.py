@@ -14,6 +14,12 @@ positive value is a :class:`ParameterError` that names the parameter and the fil
 nothing is ever filled in silently.
 
 Shipped sets live in ``shared/data/`` and are addressed by name (``builtin_names()``).
+
+A file may also carry ``[[augment]]`` tables: effects the nominal model leaves out
+(friction, dead band, delay, ...; :mod:`pendulab.augment`, written by ``pendulab
+diagnose``). :func:`load` checks them and returns the parameters, which is what the
+tools built on the nominal model use; :func:`pendulab.augment.load_model` returns the
+model with the effects switched on.
 """
 
 from __future__ import annotations
@@ -35,7 +41,7 @@ _KIND_TEXT = {
     "finite": "must be a finite number",
 }
 
-_TOP_LEVEL_KEYS = {"rig", "base", "description", "parameters"}
+_TOP_LEVEL_KEYS = {"rig", "base", "description", "parameters", "augment"}
 
 
 class ParameterError(ValueError):
@@ -167,7 +173,9 @@ def _resolve_source(ref: str, relative_to: Path | None) -> Path:
     )
 
 
-def _load_raw(path: Path, chain: tuple[Path, ...]) -> tuple[str, dict[str, Any]]:
+def _load_raw(
+    path: Path, chain: tuple[Path, ...]
+) -> tuple[str, dict[str, Any], list[tuple[str, Any]]]:
     resolved = path.resolve()
     if resolved in chain:
         raise ParameterError(f"{path}: base sets form a cycle")
@@ -188,15 +196,54 @@ def _load_raw(path: Path, chain: tuple[Path, ...]) -> tuple[str, dict[str, Any]]
     if not isinstance(table, dict):
         raise ParameterError(f"{path}: 'parameters' must be a table")
     values: dict[str, Any] = {}
+    augment: list[tuple[str, Any]] = []
     base = doc.get("base")
     if base is not None:
         if not isinstance(base, str):
             raise ParameterError(f"{path}: 'base' must be a string naming a set or a file")
-        base_rig, values = _load_raw(_resolve_source(base, path), (*chain, resolved))
+        base_rig, values, augment = _load_raw(_resolve_source(base, path), (*chain, resolved))
         if base_rig != rig:
             raise ParameterError(f"{path}: base {base!r} is for rig {base_rig!r}, not {rig!r}")
     values = {**values, **table}
-    return rig, values
+    if "augment" in doc:
+        augment = [*augment, (str(path), doc["augment"])]
+    return rig, values, augment
+
+
+def load_with_augment(source: str | Path, *, rig: str | None = None) -> tuple[Any, list[Any]]:
+    """Load a parameter set and its ``[[augment]]`` tables (base files' first).
+
+    Parameters
+    ----------
+    source : str or Path
+        A TOML file, or the name of a shipped set.
+    rig : str, optional
+        If given, the set must be for this rig.
+
+    Returns
+    -------
+    params : HBridgeParams, FurutaParams or PendulumParams
+    augment : list of dict
+        The raw ``[[augment]]`` tables, checked by :mod:`pendulab.augment`.
+
+    Raises
+    ------
+    ParameterError
+        As :func:`load`, or a malformed ``[[augment]]`` table.
+    """
+    path = _resolve_source(str(source), None)
+    found_rig, values, augment = _load_raw(path, ())
+    if rig is not None and found_rig != rig:
+        raise ParameterError(f"{path}: parameters are for rig {found_rig!r}, not {rig!r}")
+    p = from_mapping(rig_classes()[found_rig], values, where=str(path))
+    entries: list[Any] = []
+    if augment:
+        from pendulab.augment import effects_from_toml
+
+        for where, tables in augment:
+            effects_from_toml(tables, found_rig, p, where)
+            entries.extend(tables)
+    return p, entries
 
 
 def load(source: str | Path, *, rig: str | None = None) -> Any:
@@ -212,17 +259,15 @@ def load(source: str | Path, *, rig: str | None = None) -> Any:
     Returns
     -------
     HBridgeParams, FurutaParams or PendulumParams
+        The parameters; a file's ``[[augment]]`` tables are checked, and left to
+        :func:`pendulab.augment.load_model`.
 
     Raises
     ------
     ParameterError
         The file is missing, malformed, for another rig, or any parameter is bad.
     """
-    path = _resolve_source(str(source), None)
-    found_rig, values = _load_raw(path, ())
-    if rig is not None and found_rig != rig:
-        raise ParameterError(f"{path}: parameters are for rig {found_rig!r}, not {rig!r}")
-    return from_mapping(rig_classes()[found_rig], values, where=str(path))
+    return load_with_augment(source, rig=rig)[0]
 
 
 def default_set(rig: str) -> str:
