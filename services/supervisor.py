@@ -12,10 +12,10 @@ Run: ``python -m pendulab.services.supervisor --config deploy/hbridge-emulated.t
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
-import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -23,6 +23,7 @@ from pathlib import Path
 import anyio
 import numpy as np
 from pendulab import params as params_mod
+from pendulab.fileio import atomic_write_text
 from pendulab.messages import (
     Actuator,
     Freshness,
@@ -35,7 +36,7 @@ from pendulab.messages import (
     State,
 )
 from pendulab.services._runtime import Runtime, service_main
-from pendulab.supervisor import SafetySettings, Supervisor
+from pendulab.supervisor import SafetySettings, StateFileError, Supervisor, load_state_file
 
 STATUS_PERIOD = 0.1  # s
 
@@ -47,21 +48,6 @@ def state_file(rt: Runtime) -> Path:
         return Path(configured)
     base = Path(rt.cfg.source).parent if rt.cfg.source.endswith(".toml") else Path.cwd()
     return base / f".{rt.cfg.rig_id}-supervisor.json"
-
-
-def write_atomically(path: Path, text: str) -> None:
-    """Write via a temporary file and rename, so a crash never leaves half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def make_supervisor(rt: Runtime) -> Supervisor:
@@ -81,12 +67,20 @@ def make_supervisor(rt: Runtime) -> Supervisor:
     )
     sup = Supervisor(settings, p, zeroing_speed_rpm=sc.zeroing_speed_rpm)
     path = state_file(rt)
-    if path.exists():
-        try:
-            sup.restore(json.loads(path.read_text(encoding="utf-8")))
-            rt.log.warning("restored from %s: %s", path, sup.fault)
-        except (ValueError, KeyError, TypeError) as exc:
-            rt.log.error("ignoring unreadable state file %s (%s)", path, exc)
+    try:
+        saved = load_state_file(path, rt.cfg.rig)
+    except StateFileError as exc:
+        # Start latched and unzeroed, and keep the file for whoever wants to look at it:
+        # the next save would overwrite it.
+        kept = path.with_name(path.name + ".unusable")
+        with contextlib.suppress(OSError):
+            os.replace(path, kept)
+        rt.log.error("state file unusable, kept as %s: %s", kept, exc)
+        sup.trip(f"state file unusable ({exc.detail}): zero again")
+        return sup
+    if saved is not None:
+        sup.restore(saved)
+        rt.log.warning("restored from %s: %s", path, sup.fault)
     return sup
 
 
@@ -138,8 +132,14 @@ async def run(rt: Runtime) -> None:
         status_pub.put(sup.status())
         text = json.dumps(sup.persistent(), indent=1)
         if text != saved:
-            write_atomically(path, text)
-            saved = text
+            try:
+                atomic_write_text(path, text)
+            except OSError as exc:
+                # Not worth stopping the rig for: without the file a restarted
+                # supervisor comes back unzeroed, which is safe. Counted and logged.
+                rt.counters.drop("state_file", f"cannot write {path}: {exc}")
+            else:
+                saved = text
 
     def handle(key: str, payload: bytes, now: float) -> None:
         nonlocal pending, deadline
@@ -149,6 +149,10 @@ async def run(rt: Runtime) -> None:
                 return
             if got[1].rig != rt.cfg.rig:
                 rt.counters.drop("rig", f"{got[1].rig} state on a {rt.cfg.rig} rig")
+                return
+            problem = sup.state_problem(got[1])
+            if problem:
+                rt.counters.drop("shape", problem)
                 return
             if pending is not None:
                 publish_actuator()  # a new tick overtook the old one

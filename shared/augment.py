@@ -60,6 +60,7 @@ from pendulab.emulator import (
     furuta_mass_matrix,
 )
 from pendulab.encoders import QuadratureEncoder, count_edges
+from pendulab.fileio import atomic_write_text
 from pendulab.params import ParameterError
 
 RIGS = ("pendulum", "furuta", "hbridge")
@@ -1630,7 +1631,7 @@ def write_model(
     from pathlib import Path
 
     path = Path(path)
-    path.write_text(to_toml(model, description=description, nominal=nominal), encoding="utf-8")
+    atomic_write_text(path, to_toml(model, description=description, nominal=nominal))
     return path
 
 

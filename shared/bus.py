@@ -45,12 +45,18 @@ class ZenohSettings:
     multicast_scouting : bool
         Zenoh's multicast discovery; off by default so that runs stay on the endpoints
         they are given and tests do not see each other.
+    user, password : str
+        This process's identity for Zenoh's user/password authentication (the secure
+        profile, :mod:`pendulab.security`); empty: none. Never passed on a command line
+        (:meth:`as_args`) nor shown in a repr.
     """
 
     mode: str = "peer"
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
     multicast_scouting: bool = False
+    user: str = ""
+    password: str = field(default="", repr=False)
 
     def to_config(self) -> zenoh.Config:
         """The equivalent ``zenoh.Config``."""
@@ -63,6 +69,9 @@ class ZenohSettings:
         if self.connect:
             conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+        if self.user:
+            conf.insert_json5("transport/auth/usrpwd/user", json.dumps(self.user))
+            conf.insert_json5("transport/auth/usrpwd/password", json.dumps(self.password))
         return conf
 
     def as_args(self) -> list[str]:
@@ -243,6 +252,7 @@ def health_message(
     tick_rate: float,
     state: str = "running",
     info: dict[str, float] | None = None,
+    detail: str = "",
 ) -> Health:
     """A :class:`~pendulab.messages.Health` snapshot of a service."""
     return Health(
@@ -254,6 +264,7 @@ def health_message(
         published=counters.published,
         dropped=dict(counters.dropped),
         info=dict(info or {}),
+        detail=detail,
     )
 
 

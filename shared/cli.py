@@ -445,8 +445,9 @@ OPERATOR_HELP = """operator command and its arguments:
   setpoint X Y           cart servo set-point in the zeroed frame [m]
   estop [REASON]         emergency stop: 0 V, latched
   rearm                  clear a latched fault (the rig then stays idle)
-  tap | hold | release | push-low | push-high
+  tap | hold | lift | release | push-low | push-high
                          disturbances and the operator's hand, in emulation
+                         (lift: raise the pendulum upright and hold it)
   log start|stop         start or stop the logger"""
 
 
@@ -482,7 +483,7 @@ def operator_message(words: Sequence[str]) -> tuple[str, Any]:
             return "estop", m.OperatorEStop(reason=" ".join(rest) or "operator e-stop")
         if cmd == "rearm" and not rest:
             return "rearm", m.OperatorRearm()
-        if cmd in ("tap", "hold", "release", "push-low", "push-high") and not rest:
+        if cmd in ("tap", "hold", "lift", "release", "push-low", "push-high") and not rest:
             return "disturbance", m.OperatorDisturbance(kind=cmd.replace("-", "_"))
         if cmd == "log" and len(rest) == 1:
             return "log", m.OperatorLog(action=rest[0])
@@ -576,6 +577,119 @@ def _add_export_parser(sub: Any) -> None:
     export.set_defaults(func=cmd_export)
 
 
+def cmd_dashboard(args: argparse.Namespace) -> int:
+    """Serve the browser dashboard against a running rig."""
+    from pendulab.dashboard.app import run_from_cli
+
+    return run_from_cli(args)
+
+
+def _add_dashboard_parser(sub: Any) -> None:
+    dash = sub.add_parser("dashboard", help="serve the browser dashboard against a running rig")
+    dash.add_argument("--rig", choices=RIGS, help="use deploy/<rig>-emulated.toml unless --config")
+    dash.add_argument("--config", help="deployment configuration naming the hub and the port")
+    dash.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="hub endpoint, e.g. tcp/127.0.0.1:7447 (instead of the config's)",
+    )
+    dash.add_argument(
+        "--host",
+        help="address to serve on (default the config's, 127.0.0.1); anyone who reaches "
+        "the page can move the rig",
+    )
+    dash.add_argument("--port", type=int, help="port to serve on (default the config's, 8080)")
+    dash.add_argument("--rig-id", help="rig shown first (default the configuration's)")
+    dash.set_defaults(func=cmd_dashboard)
+
+
+def _add_identify_parser(sub: Any) -> None:
+    # Imported here: the procedures' own modules (scipy, numba, matplotlib) load only
+    # when a procedure runs, not when the command line is built.
+    from pendulab.identify_cli import add_identify_parser
+
+    add_identify_parser(sub)
+
+
+def _add_security_parser(sub: Any) -> None:
+    """``pendulab credentials`` (the secure profile's identities): see pendulab.security."""
+    from pendulab.security import add_parser
+
+    add_parser(sub)
+
+
+def cmd_diagnose(args: argparse.Namespace) -> int:
+    """Diagnose a run against the nominal model: where it misses, and the missing effect."""
+    import math
+    from pathlib import Path
+
+    from pendulab import augment
+    from pendulab import diagnose as diag
+    from pendulab.runs import load_run
+
+    if not 0.1 <= args.holdout <= 0.6:
+        raise ParameterError(f"--holdout must be in [0.1, 0.6], got {args.holdout}")
+    if args.window is not None and not (math.isfinite(args.window) and args.window > 0):
+        raise ParameterError(f"--window must be a positive number of seconds, got {args.window}")
+    run = load_run(args.run, args.rig)
+    source = args.params or params_mod.default_set(args.rig)
+    model = augment.load_model(source, rig=args.rig)
+    settings = diag.Settings(window=args.window, holdout=args.holdout)
+    progress = (lambda line: print(f"  {line}", file=sys.stderr)) if args.verbose else None
+    result = diag.diagnose(run, model, settings=settings, params_source=source, progress=progress)
+    doc = result.as_json()
+    augmented = args.augmented or (
+        str(Path(args.report) / "augmented.toml") if args.report else None
+    )
+    try:
+        if augmented and result.winner:
+            Path(augmented).parent.mkdir(parents=True, exist_ok=True)
+            doc["augmented_file"] = str(diag.write_augmented(result, Path(augmented)))
+        if args.report:
+            written = Path(doc["augmented_file"]) if "augmented_file" in doc else None
+            doc["report"] = str(diag.write_report(result, Path(args.report), written))
+        if args.json:
+            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.json).write_text(json.dumps(diag.jsonable(doc), indent=2) + "\n")
+    except OSError as exc:
+        _error("diagnose", f"cannot write {exc.filename or ''}: {exc.strerror or exc}")
+        return 2
+    print(diag.summary_text(result))
+    for key, what in (("augmented_file", "augmented model"), ("report", "report")):
+        if key in doc:
+            print(f"{what}: {doc[key]}")
+    if args.json:
+        print(f"result: {args.json}")
+    return 0
+
+
+def _add_diagnose_parser(sub: Any) -> None:
+    diagnose = sub.add_parser(
+        "diagnose",
+        help="find where the nominal model misses a run and which effect it lacks",
+        description="Simulate the nominal model with a run's inputs, localise the residual, "
+        "fit the library of candidate effects (docs/diagnose.md), confirm the winner on a "
+        "held-out part, and write the augmented model.",
+    )
+    diagnose.add_argument("run", metavar="RUN", help="run CSV or logger MCAP file")
+    diagnose.add_argument("--rig", choices=("hbridge", "furuta", "pendulum"), required=True)
+    diagnose.add_argument("--params", help="nominal parameter file or shipped set (default: rig's)")
+    diagnose.add_argument("--json", metavar="OUT.json", help="write the result as JSON")
+    diagnose.add_argument("--report", metavar="DIR", help="write an HTML report with figures")
+    diagnose.add_argument(
+        "--augmented",
+        metavar="OUT.toml",
+        help="where to write the augmented parameter file (default DIR/augmented.toml)",
+    )
+    diagnose.add_argument(
+        "--holdout", type=float, default=0.3, help="fraction held out (default 0.3)"
+    )
+    diagnose.add_argument("--window", type=float, help="window length [s] (default per rig)")
+    diagnose.add_argument("--verbose", action="store_true", help="report each candidate")
+    diagnose.set_defaults(func=cmd_diagnose)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``pendulab`` command."""
     parser = argparse.ArgumentParser(
@@ -609,6 +723,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_live_parsers(sub)
     _add_operator_parser(sub)
     _add_export_parser(sub)
+    _add_security_parser(sub)
+    _add_dashboard_parser(sub)
+    _add_diagnose_parser(sub)
+    _add_identify_parser(sub)
     return parser
 
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -122,6 +123,24 @@ class DashboardConfig:
 
 
 @dataclass(frozen=True)
+class SecurityConfig:
+    """The secure profile (``docs/security.md``, :mod:`pendulab.security`)."""
+
+    #: Zenoh user/password authentication and the rig's access-control policy: the
+    #: launcher starts a router that enforces both, and every process connects to it
+    #: as a client with its own identity.
+    enabled: bool = False
+    #: Where ``pendulab credentials init`` writes the identities; a relative path is
+    #: relative to the configuration file's directory.
+    directory: str = "credentials"
+
+
+#: The environment variable that names a process's identity in the secure profile
+#: (``pendulab up`` sets it for each service; ``pendulab op`` defaults to ``cli``).
+IDENTITY_ENV = "PENDULAB_IDENTITY"
+
+
+@dataclass(frozen=True)
 class RigConfig:
     """One rig's deployment."""
 
@@ -135,6 +154,7 @@ class RigConfig:
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
     dashboard: DashboardConfig = field(default_factory=DashboardConfig)
+    security: SecurityConfig = field(default_factory=SecurityConfig)
     source: str = ""
 
     @property
@@ -168,6 +188,7 @@ _SECTIONS: dict[str, type] = {
     "supervisor": SupervisorConfig,
     "logger": LoggerConfig,
     "dashboard": DashboardConfig,
+    "security": SecurityConfig,
 }
 
 
@@ -175,22 +196,25 @@ def _coerce(where: str, value: Any, default: Any) -> Any:
     kind = type(default)
     if isinstance(default, tuple):
         if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
-            raise ConfigError(f"{where} must be a list of strings")
+            raise ConfigError(f"{where} must be a list of strings, got {value!r}")
         return tuple(value)
     if kind is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where} must be true or false")
+            raise ConfigError(f"{where} must be true or false, got {value!r}")
         return value
     if kind is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{where} must be a number")
+            raise ConfigError(f"{where} must be a number, got {value!r}")
+        if not math.isfinite(value):
+            # TOML has nan and inf; an infinite timeout would switch a watchdog off.
+            raise ConfigError(f"{where} must be a finite number, got {value}")
         return float(value)
     if kind is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where} must be an integer")
+            raise ConfigError(f"{where} must be an integer, got {value!r}")
         return value
     if not isinstance(value, str):
-        raise ConfigError(f"{where} must be a string")
+        raise ConfigError(f"{where} must be a string, got {value!r}")
     return value
 
 
@@ -199,6 +223,8 @@ def _section(cls: type, table: Any, where: str) -> Any:
         raise ConfigError(f"{where}: [{where.rsplit(':', 1)[-1]}] must be a table")
     defaults = cls()
     names = {f.name for f in dataclasses.fields(cls)}
+    if cls is ZenohSettings:
+        names -= {"user", "password"}  # identities come from [security] directory only
     unknown = sorted(set(table) - names)
     if unknown:
         raise ConfigError(f"{where}: unknown key(s) {', '.join(map(repr, unknown))}")
@@ -217,8 +243,27 @@ def _validate(cfg: RigConfig) -> RigConfig:
     bad = [s for s in cfg.services if s not in SERVICES]
     if bad:
         raise ConfigError(f"{where}: services: unknown {bad}; known: {', '.join(SERVICES)}")
+    twice = sorted({s for s in cfg.services if cfg.services.count(s) > 1})
+    if twice:
+        raise ConfigError(f"{where}: services: {', '.join(twice)} listed more than once")
     if cfg.zenoh.mode not in ("peer", "client", "router"):
         raise ConfigError(f"{where}: zenoh.mode must be peer, client or router")
+    for key in ("listen", "connect"):
+        for endpoint in getattr(cfg.zenoh, key):
+            problem = endpoint_problem(endpoint)
+            if problem:
+                raise ConfigError(f"{where}: zenoh.{key}: {endpoint!r}: {problem}")
+    if cfg.security.enabled:
+        # All traffic must pass the router that enforces the policy: a peer, or a
+        # client that listens, could be reached around it.
+        if cfg.zenoh.mode != "client":
+            raise ConfigError(f"{where}: [security] enabled needs zenoh.mode = 'client'")
+        if cfg.zenoh.listen:
+            raise ConfigError(f"{where}: [security] enabled needs zenoh.listen = [] (clients)")
+        if not cfg.zenoh.connect:
+            raise ConfigError(f"{where}: [security] enabled needs the router in zenoh.connect")
+        if not cfg.security.directory:
+            raise ConfigError(f"{where}: security.directory must name a directory")
     if cfg.timing.mode not in ("realtime", "lockstep"):
         raise ConfigError(f"{where}: timing.mode must be 'realtime' or 'lockstep'")
     if not 1.0 <= cfg.timing.rate_hz <= 20_000.0:
@@ -227,23 +272,64 @@ def _validate(cfg: RigConfig) -> RigConfig:
         raise ConfigError(f"{where}: supervisor.pendulum_zeroing must be 'rest' or 'stops'")
     if cfg.acquisition.backend not in ("emulated", "daq"):
         raise ConfigError(f"{where}: acquisition.backend must be 'emulated' or 'daq'")
-    checks = [
-        ("acquisition.watchdog_ms", cfg.acquisition.watchdog_ms > 0),
-        ("acquisition.travel_x", cfg.acquisition.travel_x > 0),
-        ("acquisition.travel_y", cfg.acquisition.travel_y > 0),
-        ("acquisition.switch_delay_ms", cfg.acquisition.switch_delay_ms >= 0),
-        ("supervisor.zeroing_speed_rpm", 0 < cfg.supervisor.zeroing_speed_rpm <= 3000),
-        ("supervisor.soft_margin", 0 < cfg.supervisor.soft_margin < 0.5),
-        ("supervisor.state_timeout_ms", cfg.supervisor.state_timeout_ms > 0),
-        ("supervisor.request_timeout_ms", cfg.supervisor.request_timeout_ms > 0),
-        ("supervisor.max_request_age_ticks", 0 <= cfg.supervisor.max_request_age_ticks <= 1000),
-        ("logger.rotate_mb", cfg.logger.rotate_mb > 0),
-        ("dashboard.port", 0 <= cfg.dashboard.port <= 65535),
-    ]
-    for name, ok in checks:
+    acq, sup = cfg.acquisition, cfg.supervisor
+    checks: list[tuple[str, object, bool, str]] = [
+        ("timing.max_message_age_ms", cfg.timing.max_message_age_ms,
+         cfg.timing.max_message_age_ms >= 0, ">= 0 (0 disables the check)"),
+        ("acquisition.watchdog_ms", acq.watchdog_ms, 0 < acq.watchdog_ms <= 10_000,
+         "in (0, 10000]"),
+        ("acquisition.travel_x", acq.travel_x, 0 < acq.travel_x <= 10, "in (0, 10] m"),
+        ("acquisition.travel_y", acq.travel_y, 0 < acq.travel_y <= 10, "in (0, 10] m"),
+        ("acquisition.start_x", acq.start_x, abs(acq.start_x) < 0.5 * acq.travel_x,
+         "inside the travel, |start_x| < travel_x / 2"),
+        ("acquisition.start_y", acq.start_y, abs(acq.start_y) < 0.5 * acq.travel_y,
+         "inside the travel, |start_y| < travel_y / 2"),
+        ("acquisition.start_angle_deg", acq.start_angle_deg,
+         -45.0 <= acq.start_angle_deg <= 225.0 if cfg.rig == "hbridge"
+         else abs(acq.start_angle_deg) <= 360.0,
+         "between the pendulum's stops, [-45, 225]" if cfg.rig == "hbridge"
+         else "in [-360, 360]"),
+        ("acquisition.switch_delay_ms", acq.switch_delay_ms, 0 <= acq.switch_delay_ms <= 1000,
+         "in [0, 1000]"),
+        ("acquisition.seed", acq.seed, acq.seed >= 0, ">= 0"),
+        ("supervisor.zeroing_speed_rpm", sup.zeroing_speed_rpm,
+         0 < sup.zeroing_speed_rpm <= 3000, "in (0, 3000]"),
+        ("supervisor.soft_margin", sup.soft_margin, 0 < sup.soft_margin < 0.5, "in (0, 0.5)"),
+        ("supervisor.state_timeout_ms", sup.state_timeout_ms, 0 < sup.state_timeout_ms <= 10_000,
+         "in (0, 10000]"),
+        ("supervisor.request_timeout_ms", sup.request_timeout_ms,
+         0 < sup.request_timeout_ms <= 10_000, "in (0, 10000]"),
+        ("supervisor.max_request_age_ticks", sup.max_request_age_ticks,
+         0 <= sup.max_request_age_ticks <= 1000, "in [0, 1000]"),
+        ("logger.rotate_mb", cfg.logger.rotate_mb, cfg.logger.rotate_mb > 0, "> 0"),
+        ("dashboard.port", cfg.dashboard.port, 0 <= cfg.dashboard.port <= 65535, "in [0, 65535]"),
+    ]  # fmt: skip
+    for name, value, ok, rule in checks:
         if not ok:
-            raise ConfigError(f"{where}: {name} is out of range")
+            raise ConfigError(f"{where}: {name} = {value!r} is out of range: must be {rule}")
     return cfg
+
+
+#: Zenoh link protocols an endpoint may name.
+ENDPOINT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "serial")
+
+
+def endpoint_problem(endpoint: str) -> str:
+    """What is wrong with a Zenoh endpoint such as ``tcp/127.0.0.1:7447``, or ``""``.
+
+    Only the shape is checked (protocol, address, port number): Zenoh's own error for a
+    bad endpoint comes later, from the session, and as a Rust trace.
+    """
+    proto, sep, address = endpoint.partition("/")
+    if not sep or not address:
+        return "must be <protocol>/<address>, e.g. tcp/127.0.0.1:7447"
+    if proto not in ENDPOINT_PROTOCOLS:
+        return f"unknown protocol {proto!r}; known: {', '.join(ENDPOINT_PROTOCOLS)}"
+    if proto in ("tcp", "udp", "tls", "quic"):
+        host, colon, port = address.split("#", 1)[0].rpartition(":")
+        if not colon or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+            return "needs host:port with a port in [0, 65535]"
+    return ""
 
 
 def from_mapping(doc: dict[str, Any], *, source: str = "config") -> RigConfig:
@@ -279,9 +365,48 @@ def load(path: str | Path) -> RigConfig:
         doc = tomllib.loads(p.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError(f"{p}: no such configuration file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{p}: is a directory, not a configuration file") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{p}: not a text file (not UTF-8)") from None
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read ({exc.strerror or exc})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: not valid TOML ({exc})") from None
-    return from_mapping(doc, source=str(p))
+    cfg = from_mapping(doc, source=str(p))
+    identity = os.environ.get(IDENTITY_ENV, "")
+    if cfg.security.enabled and identity:
+        cfg = with_identity(cfg, identity)
+    return cfg
+
+
+def security_directory(cfg: RigConfig) -> Path:
+    """The secure profile's credentials directory (relative to the configuration file)."""
+    directory = Path(cfg.security.directory).expanduser()
+    if directory.is_absolute():
+        return directory
+    base = Path(cfg.source).parent if cfg.source.endswith(".toml") else Path.cwd()
+    return base / directory
+
+
+def with_identity(cfg: RigConfig, identity: str) -> RigConfig:
+    """A copy whose Zenoh settings carry ``identity``'s credentials (secure profile).
+
+    Raises
+    ------
+    ConfigError
+        The profile is off, or the identity has no readable credentials file.
+    """
+    from pendulab import security
+
+    if not cfg.security.enabled:
+        raise ConfigError(f"{cfg.source}: [security] is not enabled; no identity to use")
+    try:
+        user, password = security.load_identity(security_directory(cfg), identity)
+    except security.CredentialsError as exc:
+        raise ConfigError(f"{cfg.source}: {exc}") from None
+    zenoh = dataclasses.replace(cfg.zenoh, user=user, password=password)
+    return dataclasses.replace(cfg, zenoh=zenoh)
 
 
 def with_overrides(cfg: RigConfig, **changes: Any) -> RigConfig:

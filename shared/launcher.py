@@ -31,6 +31,7 @@ import os
 import queue
 import re
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -375,6 +376,8 @@ def resolve_config_path(config: str | None, rig: str | None) -> Path:
     """
     if config is not None:
         path = Path(config).expanduser().resolve()
+        if path.is_dir():
+            raise ConfigError(f"{config}: is a directory, not a configuration file")
         if not path.is_file():
             raise ConfigError(f"{config}: no such configuration file")
         return path
@@ -469,8 +472,15 @@ def hub_settings(cfg: RigConfig) -> ZenohSettings:
 
     In peer mode the launcher is the hub: it listens on the endpoints the services
     connect to, and they find each other through it. With a router (client mode) it
-    joins like a service.
+    joins like a service; in the secure profile as the read-only ``launcher`` identity.
+
+    Raises
+    ------
+    ConfigError
+        Secure profile without the launcher's credentials.
     """
+    if cfg.security.enabled:
+        return config_mod.with_identity(cfg, "launcher").zenoh
     if cfg.zenoh.mode == "peer" and cfg.zenoh.connect:
         return ZenohSettings(
             mode="peer", listen=cfg.zenoh.connect, multicast_scouting=cfg.zenoh.multicast_scouting
@@ -484,16 +494,24 @@ def client_settings(cfg: RigConfig, connect: Sequence[str] | None = None) -> Zen
     A client is served entirely by the hub it connects to, so its first query already
     reaches every service; a peer would first have to discover and connect to them.
 
+    In the secure profile the client carries an identity's credentials: the one
+    ``PENDULAB_IDENTITY`` names, else ``cli`` (an operator).
+
     Raises
     ------
     ConfigError
-        Neither ``connect`` nor the configuration names an endpoint.
+        Neither ``connect`` nor the configuration names an endpoint, or the identity has
+        no credentials.
     """
     endpoints = tuple(connect) if connect else cfg.zenoh.connect
     if not endpoints:
         raise ConfigError(
             f"{cfg.source}: [zenoh] connect names no endpoint to reach the rig; give --connect"
         )
+    if cfg.security.enabled:
+        identity = os.environ.get(config_mod.IDENTITY_ENV) or "cli"
+        z = config_mod.with_identity(cfg, identity).zenoh
+        return ZenohSettings(mode="client", connect=endpoints, user=z.user, password=z.password)
     return ZenohSettings(mode="client", connect=endpoints)
 
 
@@ -508,6 +526,30 @@ def child_command(name: str, config_path: Path, timing: str | None = None) -> li
     if timing is not None:
         cmd += ["--timing", timing]
     return cmd
+
+
+def router_command(config_path: Path) -> list[str]:
+    """The command line of the secure profile's router (:mod:`pendulab.security`)."""
+    return [sys.executable, "-m", "pendulab.security", "router", "--config", str(config_path)]
+
+
+def wait_for_listener(endpoint: str, process: subprocess.Popen[bytes], timeout: float) -> str:
+    """Wait until a TCP endpoint accepts connections; ``""`` then, else what went wrong."""
+    proto, _, address = endpoint.partition("/")
+    host, _, port = address.split("#", 1)[0].rpartition(":")
+    if proto not in ("tcp", "tls") or not port.isdigit():
+        time.sleep(1.0)  # cannot probe it: give the router a moment
+        return ""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if process.poll() is not None:
+            return describe_exit(process.returncode)
+        try:
+            with socket.create_connection((host.strip("[]"), int(port)), timeout=0.5):
+                return ""
+        except OSError:
+            time.sleep(POLL_INTERVAL)
+    return f"not listening on {endpoint} after {timeout:g} s"
 
 
 # ----------------------------------------------------------------------------- shell
@@ -581,6 +623,9 @@ class Launcher:
         self._quiet = False
         self._strangers: set[str] = set()
         self._session: zenoh.Session | None = None
+        self._router: _Child | None = None
+        self._router_starts = 0
+        self._router_restart_at: float | None = None
 
     # -- reporting -----------------------------------------------------------------------
 
@@ -606,10 +651,25 @@ class Launcher:
 
     def run(self) -> int:
         """Run until SIGINT, SIGTERM or SIGHUP; return the exit status."""
-        settings = hub_settings(self.cfg)
+        try:
+            settings = hub_settings(self.cfg)
+        except ConfigError as exc:
+            print(f"pendulab up: error: {exc}", file=sys.stderr)
+            return 2
+        if self.cfg.security.enabled:
+            problem = self._start_router()
+            if problem:
+                print(
+                    f"pendulab up: error: the router did not start ({problem}); "
+                    f"log {self.log_path('router')}",
+                    file=sys.stderr,
+                )
+                self._stop_router()
+                return 1
         try:
             session = zenoh.open(settings.to_config())
         except zenoh.ZError as exc:
+            self._stop_router()
             where = ", ".join(settings.listen or settings.connect) or "Zenoh"
             print(
                 f"pendulab up: error: cannot open the hub on {where}: {zenoh_error_text(exc)} "
@@ -657,11 +717,71 @@ class Launcher:
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
+            self._stop_router()
         self.say("all services stopped")
         return 0
 
+    # -- the secure profile's router -------------------------------------------------------
+
+    def _start_router(self) -> str:
+        """Start the router and wait for it to listen; ``""`` or what went wrong."""
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        log = open(self.log_path("router"), "ab")  # noqa: SIM115 - closed in _stop_router
+        cmd = router_command(self.config_path)
+        log.write(
+            f"--- {time.strftime('%Y-%m-%d %H:%M:%S')} pendulab up: {' '.join(cmd)}\n".encode()
+        )
+        log.flush()
+        try:
+            process = subprocess.Popen(
+                cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                env={**os.environ, "PYTHONUNBUFFERED": "1"}, start_new_session=True,
+            )  # fmt: skip
+        except OSError as exc:
+            log.close()
+            return str(exc)
+        self._router = _Child(process, log)
+        self._router_starts += 1
+        problem = wait_for_listener(self.cfg.zenoh.connect[0], process, 30.0)
+        if not problem:
+            self.say(f"router: started (pid {process.pid}), log {self.log_path('router')}")
+        return problem
+
+    def _watch_router(self, now: float) -> None:
+        """Restart the router if it died (the clients reconnect to it)."""
+        router = self._router
+        if router is None or router.process.poll() is None:
+            return
+        if self._router_restart_at is None:
+            code = router.process.returncode
+            delay = RestartPolicy().delay(min(self._router_starts, 6))
+            self.say(f"router: died ({describe_exit(code)}); restarting in {delay:.1f} s")
+            self._router_restart_at = now + delay
+        elif now >= self._router_restart_at:
+            router.log.close()
+            self._router_restart_at = None
+            problem = self._start_router()
+            if problem:
+                self.say(f"router: restart failed ({problem})")
+
+    def _stop_router(self) -> None:
+        router, self._router = self._router, None
+        if router is None:
+            return
+        if router.process.poll() is None:
+            router.process.send_signal(signal.SIGTERM)
+            try:
+                router.process.wait(timeout=self.timeouts.stop_timeout)
+            except subprocess.TimeoutExpired:
+                router.process.kill()
+                router.process.wait(timeout=5.0)
+            self.say(f"router: stopped ({describe_exit(router.process.returncode)})")
+        router.log.close()
+
     def _announce(self, settings: ZenohSettings) -> None:
         hub = ", ".join(settings.listen) if settings.listen else "none (joining as a service)"
+        if self.cfg.security.enabled:
+            hub = f"router on {', '.join(settings.connect)} (secure profile)"
         self.say(
             f"rig {self.cfg.rig_id} ({self.cfg.rig}), config {self.config_path}, "
             f"hub {hub}, timing {self.timing or self.cfg.timing.mode}"
@@ -703,6 +823,7 @@ class Launcher:
         next_status = time.monotonic() + self.status_every
         while not self._signals:
             now = time.monotonic()
+            self._watch_router(now)
             for record in self.records.values():
                 self._reap(record, now)
             self._drain_events(now)
@@ -746,6 +867,9 @@ class Launcher:
             if present and record.token_appeared(now):
                 took = now - (record.started_at or now)
                 self.say(f"{name}: alive (pid {record.pid}, ready after {took:.1f} s)")
+                if name == "dashboard":
+                    dash = self.cfg.dashboard
+                    self.say(f"dashboard: open http://{dash.host}:{dash.port}/")
             elif not present and record.token_vanished(now):
                 self.say(f"{name}: liveliness lost while pid {record.pid} still runs")
 
@@ -810,7 +934,7 @@ class Launcher:
                 stdin=subprocess.DEVNULL,
                 stdout=log,
                 stderr=subprocess.STDOUT,
-                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                env=self._child_env(name),
                 # Its own session: Ctrl-C in the terminal reaches only the launcher, which
                 # then stops the services in order instead of racing them.
                 start_new_session=True,
@@ -830,6 +954,12 @@ class Launcher:
             self.say(f"{name}: started (pid {process.pid}), log {self.log_path(name)}")
         else:
             self.say(f"{name}: restarted (pid {process.pid}, restart {record.restarts})")
+
+    def _child_env(self, name: str) -> dict[str, str]:
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        if self.cfg.security.enabled:
+            env[config_mod.IDENTITY_ENV] = name  # each service connects as itself
+        return env
 
     def _signal_child(self, name: str, sig: signal.Signals) -> None:
         child = self._children.get(name)

@@ -141,7 +141,9 @@ def _validate(name: str, value: Any, meta: dict[str, Any]) -> Any:
             # second. Anything unusual falls through to the element-by-element check,
             # which names the offending entry.
             if value and set(map(type, value)) == {float}:
-                total = math.fsum(value) if len(value) < 3 else sum(value)
+                # sum, not math.fsum: fsum raises OverflowError when the total overflows
+                # (two entries of 1e308), where an infinite total only means the slow path.
+                total = sum(value)
                 if math.isfinite(total) and meta["lo"] <= min(value) and max(value) <= meta["hi"]:
                     return tuple(value)
             return tuple(_check_float(f"{name}[{i}]", v, meta["lo"], meta["hi"])
@@ -193,14 +195,7 @@ class Message:
         """(name, rule, required) per field, computed once per class."""
         cached = _RULES.get(cls)
         if cached is None:
-            cached = [
-                (
-                    f.name,
-                    dict(f.metadata),
-                    f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING,
-                )
-                for f in dataclasses.fields(cls)
-            ]
+            cached = [(f.name, dict(f.metadata), _required(f)) for f in dataclasses.fields(cls)]
             _RULES[cls] = cached
         return cached
 
@@ -226,6 +221,24 @@ class Message:
 
 
 _RULES: dict[type, list[tuple[str, dict[str, Any], bool]]] = {}
+
+
+def _required(f: dataclasses.Field[Any]) -> bool:
+    """Whether a payload must carry the field.
+
+    A field without a default must; so must one whose default its own rule refuses
+    (``u = ()`` where at least one entry is needed): leaving it out would otherwise
+    pass what ``u = []`` is refused for.
+    """
+    if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+        return True
+    default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+    try:
+        _validate(f.name, default, dict(f.metadata))
+    except MessageError:
+        return True
+    return False
+
 
 M = TypeVar("M", bound=Message)
 
@@ -360,7 +373,7 @@ class OperatorDisturbance(Message):
     #: "tap" (seed 001 sec. 1.2), or the operator's hand: "hold" the pendulum where it
     #: is (as one holds it upright before pressing Inverted), "push_low" / "push_high"
     #: it onto a stop (pendulum zeroing at the stops, seed 000 sec. 6.3), "release" it.
-    kind: str = _str(("tap", "hold", "release", "push_low", "push_high"))
+    kind: str = _str(("tap", "hold", "lift", "release", "push_low", "push_high"))
     scale: float = _float(-10.0, 10.0, optional=True, default=1.0)
 
 
@@ -385,6 +398,8 @@ class Health(Message):
     published: int = _int()
     dropped: dict[str, int] = _counts()
     info: dict[str, float] = _numbers()
+    #: A line for the operator, e.g. the logger's current file.
+    detail: str = _str(max_len=200, default="")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -472,8 +487,10 @@ def decode_any(payload: bytes | bytearray | memoryview) -> tuple[Header, Message
         raise MessageError("decode", f"not msgpack ({type(exc).__name__})") from None
     if not isinstance(doc, dict):
         raise MessageError("decode", "payload is not a map")
-    if doc.get("v") != SCHEMA_VERSION:
-        raise MessageError("schema", f"schema version {doc.get('v')!r}, expected {SCHEMA_VERSION}")
+    version = doc.get("v")
+    # type() rather than ==: True and 1.0 compare equal to 1 but are no schema version.
+    if type(version) is not int or version != SCHEMA_VERSION:
+        raise MessageError("schema", f"schema version {version!r}, expected {SCHEMA_VERSION}")
     kind = doc.get("type")
     cls = MESSAGE_TYPES.get(kind) if isinstance(kind, str) else None
     if cls is None:

@@ -151,6 +151,8 @@ def _read_toml(path: Path) -> dict[str, Any]:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ParameterError(f"{path}: no such parameter file") from None
+    except UnicodeDecodeError:
+        raise ParameterError(f"{path}: not a text file (not UTF-8)") from None
     except OSError as exc:
         raise ParameterError(f"{path}: cannot read ({exc.strerror})") from None
     try:

@@ -22,6 +22,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from pendulab.fileio import atomic_open, atomic_write_text
+
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
@@ -175,12 +177,13 @@ def write_html_report(
         parts.append("<h2>Figures</h2>")
     for number, (caption, fig) in enumerate(figures, start=1):
         name = f"figure-{number:02d}.png"
-        fig.savefig(directory / name, format="png", dpi=110)
+        with atomic_open(directory / name, "wb") as f:
+            fig.savefig(f, format="png", dpi=110)
         parts.append(
             f'<figure><img src="{name}" alt="{html.escape(caption, quote=True)}">'
             f"<figcaption>Figure {number}. {html.escape(caption)}</figcaption></figure>"
         )
     parts.append("</body></html>")
     index = directory / "index.html"
-    index.write_text("\n".join(parts) + "\n", encoding="utf-8")
+    atomic_write_text(index, "\n".join(parts) + "\n")
     return index

@@ -39,7 +39,6 @@ import logging
 import math
 import os
 import re
-import tempfile
 import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -49,6 +48,7 @@ from typing import Any
 
 import msgpack
 from pendulab import __version__
+from pendulab.fileio import AtomicFile
 from pendulab.keys import RigKeys, check_rig_id, rig_of
 from pendulab.messages import (
     MAX_PAYLOAD_BYTES,
@@ -126,7 +126,10 @@ def peek_header(payload: bytes) -> Header | None:
     except Exception:  # msgpack raises several unrelated exception types
         return None
     seq, t, sim_t, src, kind = (fields.get(k) for k in ("seq", "t", "sim_t", "src", "type"))
-    if fields.get("v") != SCHEMA_VERSION or type(seq) is not int or seq < 0:
+    version = fields.get("v")
+    if type(version) is not int or version != SCHEMA_VERSION:
+        return None  # True and 1.0 equal 1 but are no schema version
+    if type(seq) is not int or seq < 0:
         return None  # type() rather than isinstance(): a bool is no sequence number
     if type(t) not in (int, float) or not math.isfinite(t):
         return None
@@ -734,22 +737,19 @@ class ExportResult:
 
 
 class _CsvSink:
-    """One CSV written row by row into a temporary file, renamed into place only when
-    the whole run has been read (:meth:`commit`), or removed (:meth:`discard`)."""
+    """One CSV written row by row into a temporary file (:class:`pendulab.fileio.AtomicFile`),
+    renamed into place only when the whole run has been read (:meth:`commit`), or
+    removed (:meth:`discard`)."""
 
     def __init__(self, directory: Path, columns: Sequence[str]) -> None:
         self.directory = directory
         self.columns = tuple(columns)
         self.rows = 0
-        self._file: Any = None
-        self._tmp: Path | None = None
+        self._file: AtomicFile | None = None
 
     def write(self, row: Sequence[float]) -> None:
         if self._file is None:
-            self.directory.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=self.directory, prefix=".export-", suffix=".csv.tmp")
-            self._tmp = Path(tmp)
-            self._file = os.fdopen(fd, "w", encoding="utf-8", newline="\n")
+            self._file = AtomicFile(self.directory, "export", newline="\n")
             self._file.write(",".join(self.columns) + "\n")
         # repr of a float is the shortest text that reads back to the same number.
         self._file.write(",".join(repr(float(v)) for v in row) + "\n")
@@ -757,20 +757,15 @@ class _CsvSink:
 
     def commit(self, path: Path) -> None:
         """Flush, sync and rename the file to ``path``."""
-        assert self._file is not None and self._tmp is not None
-        self._file.flush()
-        os.fsync(self._file.fileno())
-        self._file.close()
-        os.replace(self._tmp, path)
-        self._file = self._tmp = None
+        assert self._file is not None
+        self._file.commit(path)
+        self._file = None
 
     def discard(self) -> None:
         """Remove the temporary file, if any."""
         if self._file is not None:
-            self._file.close()
-        if self._tmp is not None:
-            self._tmp.unlink(missing_ok=True)
-        self._file = self._tmp = None
+            self._file.discard()
+        self._file = None
 
 
 @dataclass

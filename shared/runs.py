@@ -38,6 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from pendulab.fileio import atomic_open
 from pendulab.params import ParameterError
 
 #: Column names of each rig's run CSV, ``t`` first.
@@ -432,7 +433,7 @@ def write_csv(run: Run, path: str | Path) -> Path:
     path = Path(path)
     columns = RUN_COLUMNS[run.rig]
     table = np.column_stack([run[c] for c in columns])
-    with path.open("w", encoding="utf-8", newline="\n") as file:
+    with atomic_open(path, "w", newline="\n") as file:
         file.write(",".join(columns) + "\n")
         # repr of a float is the shortest text that reads back to the same number.
         file.writelines(",".join(repr(float(v)) for v in row) + "\n" for row in table)

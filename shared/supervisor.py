@@ -20,13 +20,16 @@ A fault latches: nothing moves until an explicit re-arm, which returns to ``idle
 
 from __future__ import annotations
 
+import json
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from pendulab import hbridge
+from pendulab.fileio import atomic_write_text
 from pendulab.hbridge import HBridgeParams
 from pendulab.linearize import linearize
 from pendulab.messages import MODES, Request, State, Status
@@ -42,6 +45,29 @@ FURUTA_MODES = ("idle", "zeroing", "inverted", "swingup")
 # ---------------------------------------------------------------------------- soft limits
 
 
+def cart_dynamics(params: HBridgeParams) -> tuple[np.ndarray, np.ndarray]:
+    """The carriage's velocity dynamics: steady-state gain and coasting matrix.
+
+    From the linear model's carriage rows (eq. 4.33, 4.35) with the pendulum at rest,
+    ``d/dt v_cart = D v_cart + V_c v`` with ``D`` the velocity block ``G*_cc``:
+
+    * ``G = -D^-1 V_c``: steady-state carriage velocity per motor voltage,
+      ``(x_dot, y_dot) = G (v1, v2)``;
+    * ``C = -D^-1``: the coasting matrix. With the motors at 0 V the carriage comes to
+      rest at its stop point ``s = p + C v_cart``. ``D`` is far from diagonal, because
+      the two motors damp unequally (motor 2 has six times motor 1's ``k_t / R``): a
+      carriage running along Y at 2.7 m/s drifts 12 mm in X as it stops.
+
+    Returns
+    -------
+    G, C : numpy.ndarray, shape (2, 2)
+    """
+    model = linearize(params, "down")
+    damping = model.A[:2, :2]
+    inputs = model.B[:2, :]
+    return -np.linalg.solve(damping, inputs), -np.linalg.inv(damping)
+
+
 def cart_velocity_gain(params: HBridgeParams) -> np.ndarray:
     """Steady-state carriage velocity per motor voltage, ``(x_dot, y_dot) = G (v1, v2)``.
 
@@ -51,10 +77,7 @@ def cart_velocity_gain(params: HBridgeParams) -> np.ndarray:
     which way a voltage pair really pushes, which the table's motor-direction logic
     cannot.
     """
-    model = linearize(params, "down")
-    damping = model.A[:2, :2]
-    inputs = model.B[:2, :]
-    return -np.linalg.solve(damping, inputs)
+    return cart_dynamics(params)[0]
 
 
 def table_6_4_1_direction(v1: float, v2: float) -> tuple[int, int]:
@@ -96,11 +119,21 @@ class Envelope:
 class SoftLimits:
     """Directional saturation inside the soft envelope (seed 000 sec. 6.4).
 
-    A limit is active when the carriage's position, or where it would coast to at its
-    present speed (``lookahead`` seconds of travel), is past the soft limit. For each
-    active limit the component of the command that would push the carriage further
-    out, measured with :func:`cart_velocity_gain`, is removed; commands that move back
-    in pass unchanged.
+    A limit is active when the carriage's position, where it gets to at its present
+    speed in ``lookahead`` seconds, or its stop point (``coast``, see
+    :func:`cart_dynamics`) is past the soft limit. For each active limit the component
+    of the command that would push the carriage further out, measured with
+    :func:`cart_velocity_gain`, is removed; commands that move back in pass unchanged.
+
+    Why the stop point makes this hold for any command: with ``d/dt v_cart = D v_cart
+    + V_c v`` (eq. 4.33, 4.35) the stop point ``s = p - D^-1 v_cart`` moves at
+    ``ds/dt = v_cart - D^-1 (D v_cart + V_c v) = G v``, the steady-state velocity of
+    the command. Removing the outward part of ``G v`` whenever ``s`` is past a limit
+    therefore keeps ``s`` inside it however the command switches; the position itself
+    overshoots ``s`` by at most one coast, which the 5 % margin to the switch absorbs.
+    Anticipating by position and speed alone let a full-voltage command along a limit
+    through unchanged, and the unequal motors' transient then carried the carriage
+    across the limit at over 1 m/s, into the switch.
 
     Parameters
     ----------
@@ -110,48 +143,120 @@ class SoftLimits:
     lookahead : float
         Coasting time used to anticipate the limit [s]; the carriage's slowest free
         mode is about 10 ms (eq. 4.33's back-EMF damping), so 20 ms covers a coast.
+    coast : numpy.ndarray, shape (2, 2), optional
+        Carriage velocity to the distance it coasts with the motors at 0 V (the
+        coasting matrix of :func:`cart_dynamics`); without it only the lookahead
+        anticipates a limit.
+    restore_rate : float
+        Rate at which a stop point past a limit is brought back [1/s]; 0 only blocks
+        outward commands (the thesis's rule). Forces the model leaves out push a
+        blocked carriage on: a pendulum swinging over the top and striking its stop
+        ratchets it outward at every swing (0.09 m/s measured on the emulated rig),
+        and motor inductance (eq. 4.12) keeps driving it after the command is cut.
+        The supervisor uses 60/s, the smallest rate that held the second-order model
+        in ``bench/envelope_fuzz.py`` trials; over ten thousand cases it still let one
+        in two thousand second-order cases past a switch by 0.9 mm, while the
+        first-order (deployed) model kept 7.5 mm from them (``docs/reliability.md``).
+        The stop point knows no motor currents: an observer of them is the fix.
     """
 
     gain: np.ndarray
     envelope: Envelope
     lookahead: float = 0.02
+    coast: np.ndarray | None = None
+    restore_rate: float = 0.0
 
     def active(self, x: float, y: float, xd: float, yd: float) -> tuple[str, ...]:
         """The limits in force, as ``"+x"``, ``"-x"``, ``"+y"``, ``"-y"``."""
         e = self.envelope
+        stop_x, stop_y = self.stop_point(x, y, xd, yd)
         out = []
-        for name, pos, vel, soft in (("x", x, xd, e.soft_x), ("y", y, yd, e.soft_y)):
+        for name, pos, vel, stop, soft in (
+            ("x", x, xd, stop_x, e.soft_x),
+            ("y", y, yd, stop_y, e.soft_y),
+        ):
             ahead = pos + vel * self.lookahead
-            if pos >= soft or ahead >= soft:
+            if pos >= soft or ahead >= soft or stop >= soft:
                 out.append("+" + name)
-            if pos <= -soft or ahead <= -soft:
+            if pos <= -soft or ahead <= -soft or stop <= -soft:
                 out.append("-" + name)
         return tuple(out)
+
+    def stop_point(self, x: float, y: float, xd: float, yd: float) -> tuple[float, float]:
+        """Where the carriage comes to rest with the motors at 0 V (its position without
+        ``coast``)."""
+        if self.coast is None:
+            return x, y
+        c = self.coast
+        return x + c[0, 0] * xd + c[0, 1] * yd, y + c[1, 0] * xd + c[1, 1] * yd
 
     def apply(
         self, v: np.ndarray, x: float, y: float, xd: float, yd: float
     ) -> tuple[np.ndarray, tuple[str, ...]]:
-        """The command with every outward component removed, and the active limits."""
+        """The command with every outward component removed, and the active limits.
+
+        Each active limit asks ``sign G_axis v <= -restore_rate * excess``: no outward
+        steady-state velocity, and an inward one while the stop point is ``excess``
+        past the limit. The result is the command nearest the request that meets all
+        of them (:func:`nearest_in_half_planes`), zero when none can.
+        """
         active = self.active(x, y, xd, yd)
         v = np.asarray(v, dtype=float).copy()
-        for _ in range(3):  # two constraints in a corner: project until both hold
-            changed = False
-            for limit in active:
-                row = self.gain[0 if limit[1] == "x" else 1]
-                sign = 1.0 if limit[0] == "+" else -1.0
-                push = sign * float(row @ v)
-                if push > 0.0:
-                    v -= sign * push / float(row @ row) * row
-                    changed = True
-            if not changed:
-                break
-        if len(active) >= 2 and any(
-            (1.0 if lim[0] == "+" else -1.0) * float(self.gain[0 if lim[1] == "x" else 1] @ v)
-            > 1e-9
-            for lim in active
-        ):
-            v[:] = 0.0  # opposing corner constraints with no common direction: stop
-        return v, active
+        if not active:
+            return v, active
+        e = self.envelope
+        stop = self.stop_point(x, y, xd, yd)
+        rows, bounds = [], []
+        for limit in active:
+            axis = 0 if limit[1] == "x" else 1
+            sign = 1.0 if limit[0] == "+" else -1.0
+            excess = max(0.0, sign * stop[axis] - (e.soft_x, e.soft_y)[axis])
+            rows.append(sign * self.gain[axis])
+            bounds.append(-self.restore_rate * excess)
+        return nearest_in_half_planes(v, rows, bounds), active
+
+
+def nearest_in_half_planes(
+    v: np.ndarray, rows: list[np.ndarray], bounds: list[float]
+) -> np.ndarray:
+    """The point nearest ``v`` with ``rows[j] @ point <= bounds[j]`` for every ``j`` (2-D).
+
+    Exact: the nearest point of a convex polygon is ``v`` itself, its projection onto
+    one edge, or a vertex where two edges meet; every candidate is tried. Zero when the
+    constraints leave no point (opposing limits), which is then the safe command.
+
+    Parameters
+    ----------
+    v : numpy.ndarray, shape (2,)
+    rows : list of numpy.ndarray, shape (2,)
+    bounds : list of float
+
+    Returns
+    -------
+    numpy.ndarray, shape (2,)
+    """
+
+    def feasible(p: np.ndarray) -> bool:
+        return all(
+            float(n @ p) <= b + 1e-12 * (1.0 + abs(b)) for n, b in zip(rows, bounds, strict=True)
+        )
+
+    if feasible(v):
+        return v
+    candidates = []
+    for n, b in zip(rows, bounds, strict=True):
+        nn = float(n @ n)
+        if nn > 0.0:
+            candidates.append(v - (float(n @ v) - b) / nn * n)
+    for i in range(len(rows)):
+        for j in range(i + 1, len(rows)):
+            m = np.array([rows[i], rows[j]])
+            if abs(np.linalg.det(m)) > 1e-12 * float(np.sum(m * m)):
+                candidates.append(np.linalg.solve(m, [bounds[i], bounds[j]]))
+    best = [p for p in candidates if feasible(p)]
+    if not best:
+        return np.zeros_like(v)
+    return min(best, key=lambda p: float((p - v) @ (p - v)))
 
 
 # ---------------------------------------------------------------------------- zeroing
@@ -418,6 +523,11 @@ class SafetySettings:
         stop.
     catch_window : float
         ``inverted`` is refused unless the pendulum is within this of upright [rad].
+    pendulum_zeroing : {"rest", "stops"}
+        Pendulum zeroing method (see :class:`CartZeroing`).
+    soft_restore_rate : float
+        How fast a carriage whose stop point is past a soft limit is brought back
+        inside [1/s] (:class:`SoftLimits` ``restore_rate``).
     """
 
     rig: str
@@ -430,6 +540,7 @@ class SafetySettings:
     max_request_age: int = 2
     mode_entry_grace: int = 100
     pendulum_zeroing: str = "rest"
+    soft_restore_rate: float = 60.0
 
 
 @dataclass
@@ -461,15 +572,29 @@ class Supervisor:
     epoch: int | None = None
     changes: int = 0
     late_requests: int = 0
+    rejected_states: int = 0
     _mode_tick: int = -(10**9)
     _rearm_tick: int = -(10**9)
     _procedure: CartZeroing | None = None
     _limits: SoftLimits | None = None
     _gain: np.ndarray | None = None
+    _coast: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.settings.rig == "hbridge":
-            self._gain = cart_velocity_gain(self.params)
+            self._gain, self._coast = cart_dynamics(self.params)
+
+    def _soft_limits(self, axis_lengths: tuple[float, ...]) -> SoftLimits:
+        """The soft-limit envelope of a zeroing's axis lengths (sec. 6.4)."""
+        assert self._gain is not None and len(axis_lengths) == 2
+        return SoftLimits(
+            self._gain,
+            Envelope.from_axis_lengths(
+                (axis_lengths[0], axis_lengths[1]), self.settings.soft_margin
+            ),
+            coast=self._coast,
+            restore_rate=self.settings.soft_restore_rate,
+        )
 
     # -- modes -------------------------------------------------------------------------
 
@@ -596,8 +721,37 @@ class Supervisor:
 
     # -- inputs ------------------------------------------------------------------------
 
-    def on_state(self, state: State, now: float) -> None:
-        """Take the estimator's state for a new tick."""
+    def state_problem(self, state: State) -> str:
+        """Why ``state`` cannot be used on this rig, or ``""``.
+
+        The wire format bounds every length loosely (one ``State`` type serves both
+        rigs); the rules below index fixed entries, so a state of the other rig's shape
+        would otherwise raise in the middle of a tick.
+        """
+        rig = self.settings.rig
+        if state.rig != rig:
+            return f"{state.rig} state on the {rig} rig"
+        n = 6 if rig == "hbridge" else 4
+        if len(state.x) != n:
+            return f"state has {len(state.x)} entries, the {rig} rig {n}"
+        if rig == "hbridge" and len(state.motors) != 6:
+            return f"state has {len(state.motors)} raw motor readings, the hbridge rig 6"
+        if rig == "hbridge" and len(state.switches) not in (0, 2):
+            return f"state has {len(state.switches)} switch banks, the hbridge rig 2"
+        return ""
+
+    def on_state(self, state: State, now: float) -> bool:
+        """Take the estimator's state for a new tick.
+
+        Returns
+        -------
+        bool
+            False, and nothing changes, if the state does not fit the rig
+            (:meth:`state_problem`).
+        """
+        if self.state_problem(state):
+            self.rejected_states += 1
+            return False
         if self.epoch is not None and state.epoch != self.epoch and self.zeroed:
             # The encoder counters restarted: positions no longer mean what zeroing found.
             self.zeroing = None
@@ -612,6 +766,7 @@ class Supervisor:
         # re-arm reached both services carry the old flag: give it 200 ticks to clear.
         if state.watchdog_tripped and self.armed and state.tick > self._rearm_tick + 200:
             self.trip("acquisition watchdog tripped (no actuator command in time): re-arm")
+        return True
 
     def on_request(self, request: Request) -> None:
         """Take a controller request.
@@ -705,6 +860,8 @@ class Supervisor:
             self.trip(f"controller sent {u.size} commands, the {self.settings.rig} rig has {n}")
             return zero, f"fault: {self.fault}"
         reason = "pass"
+        limit = self.settings.command_limit
+        u = np.clip(u, -limit, limit)
         if self._limits is not None:
             x, y, xd, yd = self._cart()
             u, active = self._limits.apply(u, x, y, xd, yd)
@@ -713,7 +870,11 @@ class Supervisor:
             self.soft_active = active
             if active:
                 reason = "soft limit " + ",".join(active)
-        u = np.clip(u, -self.settings.command_limit, self.settings.command_limit)
+                # Scale rather than clip what the limits made of it: clipping one
+                # component turns the vector, and could turn it outward again.
+                peak = float(np.max(np.abs(u)))
+                if peak > limit:
+                    u = np.clip(u * (limit / peak), -limit, limit)  # clip: rounding only
         return u, reason
 
     def _cart(self) -> tuple[float, float, float, float]:
@@ -760,13 +921,7 @@ class Supervisor:
             self.trip(self._procedure.failed)
         elif self._procedure.result is not None:
             self.zeroing = self._procedure.result
-            self._limits = SoftLimits(
-                self._gain,  # type: ignore[arg-type]
-                Envelope.from_axis_lengths(
-                    self.zeroing.axis_lengths,  # type: ignore[arg-type]
-                    self.settings.soft_margin,
-                ),
-            )
+            self._limits = self._soft_limits(self.zeroing.axis_lengths)
             self._procedure = None
             self.mode = "idle"
             self.changes += 1
@@ -824,26 +979,147 @@ class Supervisor:
         }
 
     def restore(self, saved: dict[str, Any]) -> None:
-        """Resume from :meth:`persistent`'s output: zeroing kept, rig latched."""
-        self.zeroing_speed_rpm = float(saved.get("zeroing_speed_rpm", self.zeroing_speed_rpm))
-        sp = saved.get("setpoint") or [0.0, 0.0]
-        self.setpoint = (float(sp[0]), float(sp[1]))
-        self.epoch = saved.get("epoch")
-        z = saved.get("zeroing")
-        if z:
-            self.zeroing = ZeroingResult(
-                origin=(float(z["origin"][0]), float(z["origin"][1])),
-                axis_lengths=tuple(float(v) for v in z["axis_lengths"]),  # type: ignore[arg-type]
-                pendulum_zero=float(z["pendulum_zero"]),
-            )
-            if self.settings.rig == "hbridge" and len(self.zeroing.axis_lengths) == 2:
-                self._limits = SoftLimits(
-                    self._gain,  # type: ignore[arg-type]
-                    Envelope.from_axis_lengths(
-                        self.zeroing.axis_lengths,  # type: ignore[arg-type]
-                        self.settings.soft_margin,
-                    ),
-                )
-        previous = saved.get("mode", "idle")
-        self.last_mode = previous if previous in MODES else "idle"
+        """Resume from :meth:`persistent`'s output: zeroing kept, rig latched.
+
+        Raises
+        ------
+        StateFileError
+            ``saved`` is not what :meth:`persistent` writes (:func:`parse_persistent`);
+            nothing has changed then.
+        """
+        checked = parse_persistent(saved, self.settings.rig)
+        self.zeroing_speed_rpm = checked["zeroing_speed_rpm"]
+        self.setpoint = checked["setpoint"]
+        self.epoch = checked["epoch"]
+        self.zeroing = checked["zeroing"]
+        self._limits = None
+        if self.zeroing is not None and self.settings.rig == "hbridge":
+            self._limits = self._soft_limits(self.zeroing.axis_lengths)
+        self.last_mode = checked["mode"]
         self.trip(f"supervisor restarted (was {self.last_mode}): re-arm to continue")
+
+
+# ---------------------------------------------------------------------------- state file
+
+
+class StateFileError(ValueError):
+    """The supervisor's state file cannot be used; the message names the file and field."""
+
+    def __init__(self, where: str, detail: str) -> None:
+        super().__init__(f"{where}: {detail}")
+        self.where = where
+        self.detail = detail
+
+
+def _number(where: str, name: str, value: Any, lo: float, hi: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise StateFileError(where, f"{name} must be a number, got {value!r}")
+    f = float(value)
+    if not math.isfinite(f) or not lo <= f <= hi:
+        raise StateFileError(where, f"{name} must be a finite number in [{lo:g}, {hi:g}], got {f}")
+    return f
+
+
+def _numbers(where: str, name: str, value: Any, n: int, lo: float, hi: float) -> tuple[float, ...]:
+    if not isinstance(value, list) or len(value) != n:
+        raise StateFileError(where, f"{name} must be a list of {n} numbers, got {value!r}")
+    return tuple(_number(where, f"{name}[{i}]", v, lo, hi) for i, v in enumerate(value))
+
+
+#: Keys of the state file (:meth:`Supervisor.persistent`).
+STATE_KEYS = ("mode", "zeroing_speed_rpm", "setpoint", "epoch", "zeroing")
+
+
+def parse_persistent(saved: Any, rig: str, *, where: str = "supervisor state") -> dict[str, Any]:
+    """Check a saved state field by field and return it in the supervisor's types.
+
+    The bounds are the wire format's (a restored value is published in the status
+    message, and :mod:`pendulab.messages` would refuse it there): a state file that
+    claimed zeroing without two positive axis lengths, or with NaN in them, would
+    leave the rig zeroed and without soft limits.
+
+    Parameters
+    ----------
+    saved : object
+        The decoded JSON.
+    rig : {"hbridge", "furuta"}
+    where : str
+        Names the source in errors (the file's path).
+
+    Returns
+    -------
+    dict
+        ``mode``, ``zeroing_speed_rpm``, ``setpoint``, ``epoch``, ``zeroing``
+        (a :class:`ZeroingResult` or ``None``).
+
+    Raises
+    ------
+    StateFileError
+        Naming the first field that is wrong.
+    """
+    if not isinstance(saved, dict):
+        raise StateFileError(where, f"must be a JSON object, got {type(saved).__name__}")
+    unknown = sorted(str(k) for k in saved if k not in STATE_KEYS)
+    if unknown:
+        raise StateFileError(where, f"unknown field(s) {unknown}")
+    mode = saved.get("mode", "idle")
+    if not isinstance(mode, str) or mode not in MODES:
+        raise StateFileError(where, f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    out: dict[str, Any] = {"mode": "idle" if mode == "fault" else mode}
+    out["zeroing_speed_rpm"] = _number(
+        where, "zeroing_speed_rpm", saved.get("zeroing_speed_rpm", 100.0), 1e-9, 3000.0
+    )
+    sp = _numbers(where, "setpoint", saved.get("setpoint", [0.0, 0.0]), 2, -5.0, 5.0)
+    out["setpoint"] = (sp[0], sp[1])
+    epoch = saved.get("epoch")
+    if epoch is not None and (type(epoch) is not int or not 0 <= epoch <= 2**32):
+        raise StateFileError(where, f"epoch must be null or an integer in [0, 2^32], got {epoch!r}")
+    out["epoch"] = epoch
+    z = saved.get("zeroing")
+    if z is None:
+        out["zeroing"] = None
+        return out
+    if not isinstance(z, dict) or set(z) != {"origin", "axis_lengths", "pendulum_zero"}:
+        raise StateFileError(
+            where, "zeroing must be null or an object of origin, axis_lengths, pendulum_zero"
+        )
+    origin = _numbers(where, "zeroing.origin", z["origin"], 2, -100.0, 100.0)
+    if rig == "hbridge":
+        lengths = _numbers(where, "zeroing.axis_lengths", z["axis_lengths"], 2, 1e-3, 10.0)
+    else:
+        lengths = _numbers(where, "zeroing.axis_lengths", z["axis_lengths"], 0, 0.0, 0.0)
+    zero = _number(where, "zeroing.pendulum_zero", z["pendulum_zero"], -1e4, 1e4)
+    out["zeroing"] = ZeroingResult((origin[0], origin[1]), lengths, zero)  # type: ignore[arg-type]
+    return out
+
+
+def load_state_file(path: str | Path, rig: str) -> dict[str, Any] | None:
+    """The state file's content, checked (:func:`parse_persistent`); ``None`` if absent.
+
+    Raises
+    ------
+    StateFileError
+        The file cannot be read, is not JSON, or a field is wrong.
+    """
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        return None
+    except UnicodeDecodeError:
+        raise StateFileError(str(p), "not a text file (not UTF-8)") from None
+    except OSError as exc:
+        raise StateFileError(str(p), f"cannot read ({exc.strerror or exc})") from None
+    try:
+        saved = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise StateFileError(str(p), f"not JSON ({exc.msg} at line {exc.lineno})") from None
+    parse_persistent(saved, rig, where=str(p))
+    return saved
+
+
+def save_state_file(path: str | Path, supervisor: Supervisor) -> str:
+    """Write :meth:`Supervisor.persistent` to ``path`` atomically; return the text."""
+    text = json.dumps(supervisor.persistent(), indent=1)
+    atomic_write_text(path, text)
+    return text

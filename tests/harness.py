@@ -46,20 +46,32 @@ def write_config(
     timing: str = "lockstep",
     extra: str = "",
     supervisor_extra: str = "",
+    rate: float | None = None,
+    secure: bool = False,
 ) -> Path:
-    """A deployment configuration for a test run on ``port``."""
-    rate = 1000.0 if rig == "hbridge" else 200.0
+    """A deployment configuration for a test run on ``port`` (``rate``: the rig's default).
+
+    ``secure``: the secure profile (clients of a router on ``port``, identities in
+    ``directory / "credentials"``).
+    """
+    if rate is None:
+        rate = 1000.0 if rig == "hbridge" else 200.0
     timeouts = "state_timeout_ms = 20.0\nrequest_timeout_ms = 3.0"
     if rig == "furuta":
         timeouts = "state_timeout_ms = 15.0\nrequest_timeout_ms = 4.0"
     if "state_timeout_ms" in supervisor_extra:
         timeouts = ""
+    zenoh = 'mode = "peer"\nlisten = ["tcp/127.0.0.1:0"]'
+    security = ""
+    if secure:
+        zenoh = 'mode = "client"\nlisten = []'
+        security = f'[security]\nenabled = true\ndirectory = "{directory / "credentials"}"\n'
     text = f"""
 rig_id = "test"
 rig = "{rig}"
+{security}
 [zenoh]
-mode = "peer"
-listen = ["tcp/127.0.0.1:0"]
+{zenoh}
 connect = ["tcp/127.0.0.1:{port}"]
 [timing]
 mode = "{timing}"
@@ -112,18 +124,45 @@ class RigProcesses:
     def __init__(
         self, tmp: Path, *, rig: str = "hbridge", timing: str = "lockstep",
         services: Iterable[str] = CORE, extra_config: str = "", supervisor_extra: str = "",
+        rate: float | None = None, secure: bool = False, operators: Iterable[str] = (),
     ) -> None:  # fmt: skip
+        """``secure``: the secure profile. Credentials are generated (with the extra
+        ``operators``), a router process (``python -m pendulab.security router``)
+        enforces them, every service connects as itself, and the test's session is the
+        ``cli`` operator."""
         self.tmp = tmp
         self.rig = rig
         self.port = free_port()
+        self.secure = secure
         self.config = write_config(
             tmp, rig=rig, port=self.port, timing=timing, extra=extra_config,
-            supervisor_extra=supervisor_extra,
+            supervisor_extra=supervisor_extra, rate=rate, secure=secure,
         )  # fmt: skip
         self.keys = RigKeys("test")
         self.services = list(services)
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
-        settings = ZenohSettings(listen=(f"tcp/127.0.0.1:{self.port}",))
+        self.router: subprocess.Popen[bytes] | None = None
+        if secure:
+            from pendulab import config as config_mod
+            from pendulab import security
+            from pendulab.launcher import router_command, wait_for_listener
+
+            self.credentials = tmp / "credentials"
+            security.generate(self.credentials)
+            for name in operators:
+                security.add_identity(self.credentials, name)
+            log = open(tmp / "router.log", "ab")  # noqa: SIM115 - owned by the child
+            self.router = subprocess.Popen(
+                router_command(self.config), stdout=log, stderr=subprocess.STDOUT, cwd=tmp,
+                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            )  # fmt: skip
+            problem = wait_for_listener(f"tcp/127.0.0.1:{self.port}", self.router, 60.0)
+            if problem:
+                raise RuntimeError(f"router: {problem}:\n{self.log('router')}")
+            cfg = config_mod.with_identity(config_mod.load(self.config), "cli")
+            settings = cfg.zenoh
+        else:
+            settings = ZenohSettings(listen=(f"tcp/127.0.0.1:{self.port}",))
         self.session = zenoh.open(settings.to_config())
         self._subs: list[Any] = []
         self._pubs: dict[str, Any] = {}
@@ -131,7 +170,7 @@ class RigProcesses:
 
     # -- processes -----------------------------------------------------------------------
 
-    def start(self, *names: str, wait: bool = True) -> None:
+    def start(self, *names: str, wait: bool = True, timeout: float = 60.0) -> None:
         for name in names or self.services:
             log = open(self.tmp / f"{name}.log", "ab")  # noqa: SIM115 - owned by the child
             self.procs[name] = subprocess.Popen(
@@ -139,10 +178,14 @@ class RigProcesses:
                 stdout=log,
                 stderr=subprocess.STDOUT,
                 cwd=self.tmp,
-                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                env={
+                    **os.environ,
+                    "PYTHONUNBUFFERED": "1",
+                    **({"PENDULAB_IDENTITY": name} if self.secure else {}),
+                },
             )
         if wait:
-            self.wait_alive(names or self.services)
+            self.wait_alive(names or self.services, timeout)
             if "supervisor" in (names or self.services) and "estimator" in self.procs:
                 # Ready for operator commands once the supervisor has seen a state.
                 self.wait_for(
@@ -189,6 +232,13 @@ class RigProcesses:
         for pub in self._pubs.values():
             pub.undeclare()
         self.session.close()
+        if self.router is not None and self.router.poll() is None:
+            self.router.send_signal(signal.SIGTERM)
+            try:
+                self.router.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.router.kill()
+                self.router.wait(timeout=5)
 
     def __enter__(self) -> RigProcesses:
         return self

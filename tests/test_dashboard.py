@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -254,18 +255,18 @@ def test_rigs_are_discovered_by_their_services_liveliness() -> None:
             other.liveliness().declare_token(RigKeys("lab-a").alive("estimator")),
             other.liveliness().declare_token(RigKeys("lab-b").alive("supervisor")),
         ]
-        found: list[str] = []
-        for _ in range(20):
-            found = discover_rigs(hub, timeout=0.5)
-            if len(found) == 2:
-                break
-        assert found == ["lab-a", "lab-b"]
+
+        def settle(expected: list[str]) -> list[str]:
+            deadline = time.monotonic() + 10.0
+            while (found := discover_rigs(hub, timeout=0.5)) != expected:
+                if time.monotonic() > deadline:
+                    break
+                time.sleep(0.1)
+            return found
+
+        assert settle(["lab-a", "lab-b"]) == ["lab-a", "lab-b"]
         tokens[0].undeclare()
-        for _ in range(20):
-            found = discover_rigs(hub, timeout=0.5)
-            if found == ["lab-b"]:
-                break
-        assert found == ["lab-b"]
+        assert settle(["lab-b"]) == ["lab-b"]
     finally:
         other.close()
         hub.close()
