@@ -83,7 +83,8 @@ class RigLink:
             self.keys.alive_all, ring(64), history=True
         )
         self._pubs: dict[str, Any] = {}
-        self._seq = 0
+        # One sequence per key: a receiver (the logger) counts gaps per key and source.
+        self._seq: dict[str, int] = {}
         self._lock = threading.Lock()
 
     def poll(self, model: DashboardModel, now: float) -> None:
@@ -131,8 +132,8 @@ class RigLink:
                 pub = self._pubs[command] = self.session.declare_publisher(
                     self.keys.operator(command)
                 )
-            self._seq += 1
-            pub.put(m.encode(body, seq=self._seq, src="dashboard"))
+            seq = self._seq[command] = self._seq.get(command, 0) + 1
+            pub.put(m.encode(body, seq=seq, src="dashboard"))
             self.counters.published += 1
 
     def close(self) -> None:

@@ -199,11 +199,26 @@ def make_backend(rt: Runtime) -> Backend:
     acq = cfg.acquisition
     if acq.backend == "daq":
         return DaqBackend(cfg)  # type: ignore[return-value]
-    p = params_mod.load(cfg.params_name, rig=cfg.rig)
+    p, augment_tables = params_mod.load_with_augment(cfg.params_name, rig=cfg.rig)
     epoch = secrets.randbits(31)  # identifies this run of the counters
     angle = math.radians(acq.start_angle_deg)
+    emulator_class: Any = HBridgeEmulator if cfg.rig == "hbridge" else FurutaEmulator
+    if augment_tables:
+        # A parameter file written by `pendulab diagnose` (or by hand) with effects of the
+        # library switched on: the emulated rig runs them (shared/augment.py).
+        from pendulab import augment
+
+        model = augment.load_model(cfg.params_name, rig=cfg.rig)
+        p = model.params
+
+        def emulator_class(_params: Any, **kwargs: Any) -> Any:
+            return augment.emulator_for(model, **kwargs)
+
+        rt.log.info(
+            "emulating with %s", ", ".join(type(e).__name__ for e in model.effects) or "none"
+        )
     if cfg.rig == "hbridge":
-        emu = HBridgeEmulator(
+        emu = emulator_class(
             p,
             state=np.array([0.0, 0.0, 0.0, acq.start_x, acq.start_y, angle]),
             control_period=cfg.control_period,
@@ -215,7 +230,7 @@ def make_backend(rt: Runtime) -> Backend:
         if acq.hold_pendulum:
             backend.held_angle, backend.held_at = angle, (acq.start_x, acq.start_y)
         return backend
-    emu_f = FurutaEmulator(
+    emu_f = emulator_class(
         p, state=np.array([0.0, angle, 0.0, 0.0]), control_period=cfg.control_period
     )
     return FurutaBackend(emu_f, epoch)

@@ -106,6 +106,12 @@ def test_operator_zeroes_balances_stops_and_rearms_from_the_browser(
     wait_text(page, r"Mode:\s*idle · armed", 60, "the idle, armed rig")
     page.screenshot(path=str(SHOTS / "01-start.png"))
 
+    # A mode the supervisor does not allow yet: the button is grey, and pressing it shows
+    # the supervisor's reason.
+    assert "Not allowed now:" in panel_text(page)
+    click(page, "Inverted pendulum")
+    wait_text(page, r"Refused:\s*inverted refused: [^\n]*zero", 10, "the refusal")
+
     # The zeroing speed slider: above 150 rpm the thesis's warning shows (sec. 6.5), and
     # the supervisor gets the new speed; back at 150 the warning goes.
     assert "lose accuracy" not in panel_text(page)

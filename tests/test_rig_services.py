@@ -281,3 +281,39 @@ def test_servo_moves_the_cart_to_the_operators_setpoint(tmp_path: Path) -> None:
         rig.operator("setpoint", m.OperatorSetpoint(x=0.30, y=0.0))  # beyond the envelope
         rig.wait_for(lambda: "outside the soft envelope" in rig.status().refusal, 10, "refusal")
         assert rig.status().setpoint == pytest.approx((0.10, -0.05))
+
+
+def test_the_emulated_rig_runs_an_augmented_parameter_file(tmp_path: Path) -> None:
+    """A file from ``pendulab diagnose`` drives the acquisition's emulator too.
+
+    With a dead band as wide as the amplifier's range (shared/augment.py), the swing-up
+    law's commands reach the supervisor and the acquisition but move nothing.
+    """
+    params = tmp_path / "dead.toml"
+    params.write_text(
+        'rig = "furuta"\nbase = "furuta-thesis"\n\n[[augment]]\neffect = "input_deadband"\n'
+        'location = "amplifier"\nd = 6900.0\n'
+    )
+    with RigProcesses(tmp_path, rig="furuta") as rig:
+        text = rig.config.read_text().replace(
+            'rig = "furuta"', f'rig = "furuta"\nparams = "{params}"'
+        )
+        rig.config.write_text(text)
+        rig.start()
+        states = rig.record(rig.keys.state, m.State)
+        actuators = rig.record(rig.keys.actuator, m.Actuator)
+        rig.wait_for(lambda: rig.status() is not None, 30, "status")
+        rig.operator("mode", m.OperatorMode(mode="zeroing"))
+        rig.wait_for(lambda: rig.status().zeroed, 10, "Furuta zeroing")
+        rig.operator("mode", m.OperatorMode(mode="swingup"))
+        rig.wait_for(lambda: rig.status().mode == "swingup", 10, "swing-up mode")
+        run = wait_sim_time(states, 3.0, 120)
+        assert (
+            "input_deadband" in rig.log("acquisition").lower()
+            or "deadband" in rig.log("acquisition").lower()
+        )
+    commanded = max(abs(a.u[0]) for a in actuators.since(0))
+    assert commanded > 1000.0  # the law pushes, the supervisor passes it on
+    arm = max(abs(s.x[0]) for _, s in run)
+    pendulum = max(abs(math.remainder(s.x[1], 2 * math.pi)) for _, s in run)
+    assert arm < math.radians(1.0) and pendulum < math.radians(2.0)
