@@ -30,19 +30,9 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-from harness import CORE, RigProcesses, free_port  # noqa: E402
+from harness import CHROMIUM, CHROMIUM_FLAGS, CORE, RigProcesses, free_port  # noqa: E402
 from loop_latency import cpu_seconds  # noqa: E402
 from pendulab import messages as m  # noqa: E402
-
-CHROMIUM_FLAGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
 
 
 def phase(rig: RigProcesses, seconds: float, services: list[str]) -> dict[str, Any]:
@@ -119,7 +109,7 @@ def main() -> None:
         from playwright.sync_api import sync_playwright
 
         with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_FLAGS)
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
             pages = []
             for _ in range(args.browsers):
                 page = browser.new_page(viewport={"width": 1280, "height": 900})

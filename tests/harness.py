@@ -30,6 +30,20 @@ from pendulab.keys import RigKeys
 ROOT = Path(__file__).resolve().parents[1]
 CORE = ("acquisition", "estimator", "supervisor", "controller")
 
+#: Debian's Chromium, driven by Playwright for the browser tests and benchmarks (its own
+#: browser download cannot run here), and the flags it needs headless on this machine:
+#: software WebGL (no --disable-software-rasterizer) and no background connections.
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+
 
 def free_port() -> int:
     """A TCP port on loopback that nothing listens on right now."""

@@ -24,19 +24,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from harness import ROOT, RigProcesses, free_port
+from harness import CHROMIUM, CHROMIUM_FLAGS, ROOT, RigProcesses, free_port
 from pendulab import messages as m
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_FLAGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
 SHOTS = ROOT / "artifacts" / "dashboard"
 RATE_HZ = 250.0
 SERVICES = ("acquisition", "estimator", "supervisor", "controller", "logger", "dashboard")
@@ -46,9 +36,12 @@ SERVICES = ("acquisition", "estimator", "supervisor", "controller", "logger", "d
 def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RigProcesses]:
     tmp = tmp_path_factory.mktemp("dashboard")
     port = free_port()
-    # Real time on a shared machine: the tolerant watchdogs of deploy/hbridge-emulated.toml.
-    extra = f"[acquisition]\nwatchdog_ms = 250.0\n[dashboard]\nport = {port}\n"
-    supervisor = "state_timeout_ms = 250.0\nrequest_timeout_ms = 0.5\nmax_request_age_ticks = 12"
+    # Real time on a shared machine whose stalls reach a few hundred milliseconds (up to
+    # 640 ms measured; a browser starting beside the rig adds to them): watchdogs of 1 s,
+    # so that this journey tests the dashboard and not the host. The watchdogs' own
+    # timing is tested in lockstep (tests/test_rig_services.py).
+    extra = f"[acquisition]\nwatchdog_ms = 1000.0\n[dashboard]\nport = {port}\n"
+    supervisor = "state_timeout_ms = 1000.0\nrequest_timeout_ms = 0.5\nmax_request_age_ticks = 125"
     with RigProcesses(
         tmp,
         timing="realtime",
@@ -66,7 +59,7 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RigProcesses]:
 def page(rig: RigProcesses) -> Iterator[Any]:
     from playwright.sync_api import sync_playwright
 
-    assert Path(CHROMIUM).exists(), f"{CHROMIUM} missing: run deploy/setup.sh (apt chromium)"
+    assert Path(CHROMIUM).exists(), f"{CHROMIUM} missing: deploy/test.sh installs Debian's chromium"
     SHOTS.mkdir(parents=True, exist_ok=True)
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
