@@ -33,7 +33,7 @@ import csv
 import io
 import math
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -219,14 +219,19 @@ def _frozen(rig: str, t: np.ndarray, channels: dict[str, np.ndarray], source: st
 def _check_time(t: np.ndarray, source: str, *, first_line: int, what: str = "line") -> None:
     if t.size < MIN_ROWS:
         raise RunFileError(f"{source}: {t.size} rows; a run needs at least {MIN_ROWS}")
+    _check_increasing(t, source, [first_line + k for k in range(t.size)], what)
+
+
+def _check_increasing(t: np.ndarray, source: str, numbers: Sequence[int], what: str) -> None:
+    """Times must strictly increase; the error names the sample (``what`` ``numbers[k]``)."""
     step = np.diff(t)
     bad = np.flatnonzero(step <= 0.0)
     if bad.size:
         k = int(bad[0]) + 1
         kind = "repeated" if step[bad[0]] == 0.0 else "goes back (unsorted)"
         raise RunFileError(
-            f"{source}: {what} {first_line + k}: time t = {float(t[k])!r} {kind} after "
-            f"t = {float(t[k - 1])!r}; times must strictly increase"
+            f"{source}: {what} {numbers[k]}: time t = {float(t[k])!r} {kind} after "
+            f"t = {float(t[k - 1])!r} on {what} {numbers[k - 1]}; times must strictly increase"
         )
 
 
@@ -307,16 +312,7 @@ def parse_csv(text: str, rig: str, *, source: str = "run") -> Run:
                 )
             numbers[row, j] = value
     t = numbers[:, 0].copy()
-    data_lines = [number for number, _ in lines[1:]]
-    step = np.diff(t)
-    bad = np.flatnonzero(step <= 0.0)
-    if bad.size:
-        k = int(bad[0]) + 1
-        kind = "repeated" if step[bad[0]] == 0.0 else "goes back (unsorted)"
-        raise RunFileError(
-            f"{source}: line {data_lines[k]}: time t = {float(t[k])!r} {kind} after "
-            f"t = {float(t[k - 1])!r} on line {data_lines[k - 1]}; times must strictly increase"
-        )
+    _check_increasing(t, source, [number for number, _ in lines[1:]], "line")
     if t.size < MIN_ROWS:
         raise RunFileError(f"{source}: {t.size} data rows; a run needs at least {MIN_ROWS}")
     channels = {name: numbers[:, j].copy() for j, name in enumerate(wanted) if j > 0}
