@@ -13,7 +13,8 @@ per frame (the scene at 25 Hz, text and plots at 5 Hz) whatever the tick rate.
 
 Run it with ``pendulab up`` (a service like the others) or alone against a running rig
 with ``pendulab dashboard``. It serves on ``127.0.0.1:8080`` unless told otherwise;
-anyone who reaches the page can move the rig.
+served on any other address, a browser must log in with a token before it may operate
+the rig (:mod:`pendulab.dashboard.auth`).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import numpy as np
 import zenoh
 from pendulab import messages as m
 from pendulab.bus import Counters, decode_counted
+from pendulab.dashboard.auth import LoginGate, LoginResult, choose_token
 from pendulab.dashboard.model import (
     MODE_BUTTONS,
     PLOTS,
@@ -51,6 +53,8 @@ PANEL_PERIOD = 0.2
 #: The health table and the list of rigs on the network [s].
 HEALTH_PERIOD = 0.5
 DISCOVERY_PERIOD = 5.0
+#: Shortest pause between two frames [s], also when the loop runs behind.
+MIN_FRAME_GAP = 0.004
 
 PLOT_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd")
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
@@ -189,11 +193,13 @@ class Dashboard:
         rig: str | None,
         counters: Counters,
         soft_margin: float = 0.05,
+        gate: LoginGate | None = None,
     ) -> None:
         self.server = server
         self.session = session
         self.counters = counters
         self.soft_margin = soft_margin
+        self.gate = gate if gate is not None else LoginGate(None)
         self.lock = threading.Lock()
         self.model = DashboardModel(rig_id, rig)
         self.link = RigLink(session, rig_id, counters)
@@ -206,12 +212,31 @@ class Dashboard:
         self._rig_gui: list[Any] = []
         self._speed_synced = False
         self._hand_buttons: dict[str, Any] = {}
+        self._login_boxes: dict[int, Any] = {}
+        self._retired: list[RigLink] = []
         self._build_gui()
+        if self.gate.required:
+            server.on_client_connect(self._ask_to_log_in)
+            server.on_client_disconnect(lambda client: self.gate.forget(client.client_id))
 
     # -- commands ----------------------------------------------------------------------
 
-    def send(self, command: str, body: m.Message) -> None:
-        """Send an operator command to the rig shown."""
+    def send(self, command: str, body: m.Message, client: Any = None) -> None:
+        """Send an operator command to the rig shown, if the browser ``client`` may."""
+        client_id = getattr(client, "client_id", None)
+        if not self.gate.allows(command, client_id):
+            self.gate.refuse()
+            self.counters.drop("login", f"{command} from a browser that has not logged in")
+            if client is not None:
+                client.add_notification(
+                    "Log in first",
+                    f"Not sent: {command}. Log in with the dashboard's token to operate "
+                    "the rig (the e-stop works without).",
+                    auto_close_seconds=6.0,
+                    color="red",
+                )
+                self._ask_to_log_in(client)
+            return
         with self.lock:
             link = self.link
         try:
@@ -227,16 +252,16 @@ class Dashboard:
         self.rig_select = gui.add_dropdown(
             "Rig", (self.model.rig_id,), initial_value=self.model.rig_id, hint="rigs on the network"
         )
-        self.rig_select.on_update(lambda _: self._select_rig(str(self.rig_select.value)))
+        self.rig_select.on_update(self._rig_chosen)
 
         self.estop = gui.add_button(
             "EMERGENCY STOP", color="red", hint="0 V on every motor, latched until re-armed"
         )
         self.estop.on_click(
-            lambda _: self.send("estop", m.OperatorEStop(reason="dashboard e-stop"))
+            lambda e: self.send("estop", m.OperatorEStop(reason="dashboard e-stop"), e.client)
         )
         self.rearm = gui.add_button("Re-arm", color="yellow", hint="clear the fault; stays idle")
-        self.rearm.on_click(lambda _: self.send("rearm", m.OperatorRearm()))
+        self.rearm.on_click(lambda e: self.send("rearm", m.OperatorRearm(), e.client))
         self.safety = gui.add_markdown("")
         self.voltages = gui.add_markdown("")
 
@@ -259,7 +284,9 @@ class Dashboard:
                 "Set-point x, y [m]", (0.0, 0.0), min=(-0.3, -0.3), max=(0.3, 0.3), step=0.005
             )
             self.send_setpoint = gui.add_button("Send set-point")
-            self.send_setpoint.on_click(lambda _: self._send_setpoint(*self.setpoint.value))
+            self.send_setpoint.on_click(
+                lambda e: self._send_setpoint(*self.setpoint.value, client=e.client)
+            )
             self.click_to_set = gui.add_checkbox(
                 "Click in the XY plane sets it", False, hint="click the floor of the 3D view"
             )
@@ -281,16 +308,18 @@ class Dashboard:
             ):
                 button = gui.add_button(label, hint=hint)
                 button.on_click(
-                    lambda _, k=kind: self.send("disturbance", m.OperatorDisturbance(kind=k))
+                    lambda e, k=kind: self.send(
+                        "disturbance", m.OperatorDisturbance(kind=k), e.client
+                    )
                 )
                 self._hand_buttons[kind] = button
 
         with gui.add_folder("Logging"):
             self.log_text = gui.add_markdown("")
             start = gui.add_button("Start logging")
-            start.on_click(lambda _: self.send("log", m.OperatorLog(action="start")))
+            start.on_click(lambda e: self.send("log", m.OperatorLog(action="start"), e.client))
             stop = gui.add_button("Stop logging")
-            stop.on_click(lambda _: self.send("log", m.OperatorLog(action="stop")))
+            stop.on_click(lambda e: self.send("log", m.OperatorLog(action="stop"), e.client))
 
         with gui.add_folder("Health"):
             self.health = gui.add_markdown("")
@@ -311,7 +340,9 @@ class Dashboard:
         with self.modes_folder:
             for mode, label in MODE_BUTTONS[rig]:
                 button = gui.add_button(label)
-                button.on_click(lambda _, mo=mode: self.send("mode", m.OperatorMode(mode=mo)))
+                button.on_click(
+                    lambda e, mo=mode: self.send("mode", m.OperatorMode(mode=mo), e.client)
+                )
                 self._mode_buttons[mode] = button
                 self._rig_gui.append(button)
         with self.plots_folder:
@@ -354,11 +385,52 @@ class Dashboard:
             "(seed 000 sec. 6.5)."
         )
         self.speed_warning.visible = value > ZEROING_WARN_RPM
-        if getattr(event, "client", None) is not None:  # a person moved it, not a sync
-            self.send("zeroing_speed", m.OperatorZeroingSpeed(rpm=value))
+        client = getattr(event, "client", None)
+        if client is not None:  # a person moved it, not a sync
+            self.send("zeroing_speed", m.OperatorZeroingSpeed(rpm=value), client)
 
-    def _send_setpoint(self, x: float, y: float) -> None:
-        self.send("setpoint", m.OperatorSetpoint(x=float(x), y=float(y)))
+    def _send_setpoint(self, x: float, y: float, *, client: Any) -> None:
+        self.send("setpoint", m.OperatorSetpoint(x=float(x), y=float(y)), client)
+
+    def _ask_to_log_in(self, client: Any) -> None:
+        """Show browser ``client`` the login box (once at a time)."""
+        if client.client_id in self.gate.authorised or client.client_id in self._login_boxes:
+            return
+        with client.gui.add_modal("Log in to operate the rig") as modal:
+            client.gui.add_markdown(
+                "This page is served beyond the rig computer: enter the dashboard's token "
+                "to operate the rig. The emergency stop works without it."
+            )
+            token = client.gui.add_text("Token", "")
+            answer = client.gui.add_markdown("")
+            log_in = client.gui.add_button("Log in")
+            estop = client.gui.add_button("EMERGENCY STOP", color="red")
+            watch = client.gui.add_button("Watch only")
+        self._login_boxes[client.client_id] = modal
+
+        def close() -> None:
+            self._login_boxes.pop(client.client_id, None)
+            modal.close()
+
+        def attempt(_: Any) -> None:
+            result = self.gate.log_in(client.client_id, str(token.value), time.monotonic())
+            token.value = ""
+            if result is LoginResult.OK:
+                log.info("browser %d logged in", client.client_id)
+                close()
+            elif result is LoginResult.LOCKED:
+                wait = self.gate.locked_for(client.client_id, time.monotonic())
+                answer.content = f"**Too many wrong tokens:** try again in {wait:.0f} s."
+                log.warning("browser %d locked out after wrong tokens", client.client_id)
+            else:
+                answer.content = "**Wrong token.**"
+                log.warning("browser %d entered a wrong token", client.client_id)
+
+        log_in.on_click(attempt)
+        estop.on_click(
+            lambda _: self.send("estop", m.OperatorEStop(reason="dashboard e-stop"), client)
+        )
+        watch.on_click(lambda _: close())
 
     def _scene_clicked(self, event: Any) -> None:
         if not self.click_to_set.value or self.model.rig != "hbridge":
@@ -369,7 +441,19 @@ class Dashboard:
         lo, hi = -0.3, 0.3
         x, y = min(max(hit[0], lo), hi), min(max(hit[1], lo), hi)
         self.setpoint.value = (x, y)
-        self._send_setpoint(x, y)
+        self._send_setpoint(x, y, client=getattr(event, "client", None))
+
+    def _rig_chosen(self, event: Any) -> None:
+        client = getattr(event, "client", None)
+        if client is not None and not self.gate.allows("select_rig", client.client_id):
+            # The page is shared: a browser that has not logged in may not switch the rig
+            # everyone's commands go to.
+            self.gate.refuse()
+            self.counters.drop("login", "rig choice from a browser that has not logged in")
+            self.rig_select.value = self.model.rig_id
+            self._ask_to_log_in(client)
+            return
+        self._select_rig(str(self.rig_select.value))
 
     def _select_rig(self, rig_id: str) -> None:
         if rig_id == self.model.rig_id:
@@ -380,7 +464,8 @@ class Dashboard:
             self.model = DashboardModel(rig_id, None)
             self.params_known = False
             self.acquisition_was_alive = False
-        old.close()
+            # Closed by the frame loop, which may be polling it right now.
+            self._retired.append(old)
         self.title.content = f"## pendulab · {rig_id}"
         self._speed_synced = False
 
@@ -390,6 +475,9 @@ class Dashboard:
         """One pass: read the rig, then update what is due."""
         with self.lock:
             link, model = self.link, self.model
+            retired, self._retired = self._retired, []
+        for old in retired:
+            old.close()
         link.poll(model, now)
         model.sample(now)
         rig = model.rig
@@ -398,18 +486,24 @@ class Dashboard:
                 self.health.content = model.health_markdown(now)
                 self.safety.content = model.safety_text(now)
             return
-        with self.server.atomic():
-            if rig != self.scene_kind:
+        # Only the scene's few poses go in one atomic batch, so that the carriage and the
+        # pendulum move together. Viser sends nothing while any atomic block is open: a
+        # frame that held one throughout would, on a loaded machine where frames run
+        # back to back, starve the page of every update (seen: the page froze for good
+        # while the dashboard ran on).
+        if rig != self.scene_kind:
+            with self.server.atomic():
                 self._build_rig_gui(rig)
                 self._build_scene(rig)
-            if frame_no % SCENE_EVERY == 0:
+        if frame_no % SCENE_EVERY == 0:
+            with self.server.atomic():
                 self._update_scene(now)
-            if panel:
-                self._update_panel(now)
-            if health:
-                self.health.content = model.health_markdown(now)
-                self.log_text.content = f"**File:** {model.logger_text()}"
-                self.emulation_folder.visible = model.emulated()
+        if panel:
+            self._update_panel(now)
+        if health:
+            self.health.content = model.health_markdown(now)
+            self.log_text.content = f"**File:** {model.logger_text()}"
+            self.emulation_folder.visible = model.emulated()
 
     def _update_scene(self, now: float) -> None:
         model, s = self.model, self.model.state
@@ -525,14 +619,34 @@ async def serve(
     soft_margin: float = 0.05,
     on_ready: Any = None,
     ticks: Any = None,
+    token_file: str | None = None,
 ) -> None:
-    """Serve the dashboard until cancelled."""
+    """Serve the dashboard until cancelled.
+
+    Served beyond loopback, or with a ``token_file``, every browser must log in with the
+    token before it may operate the rig (:mod:`pendulab.dashboard.auth`).
+
+    Raises
+    ------
+    TokenError
+        ``token_file`` (or the token in the environment) cannot be used.
+    """
     import viser
 
-    if host not in LOOPBACK:
+    exposed = host not in LOOPBACK
+    token, source = choose_token(token_file, exposed=exposed)
+    gate = LoginGate(token)
+    if exposed:
         log.warning(
-            "serving on %s:%d: anyone who reaches this address can move the rig", host, port
+            "serving on %s:%d: anyone who reaches this address can watch the rig; operating "
+            "it needs the token (from %s)",
+            host,
+            port,
+            source,
         )
+    if source == "generated":
+        # As notebook servers do: the person who started it reads the token here.
+        log.warning("dashboard login token: %s", token)
     server = viser.ViserServer(host=host, port=port, label="pendulab", verbose=False)
     server.gui.configure_theme(
         control_layout="fixed", control_width="large", show_share_button=False, show_logo=False
@@ -540,14 +654,33 @@ async def serve(
     server.initial_camera.position = (0.55, -0.75, 0.45)
     server.initial_camera.look_at = (0.0, 0.0, -0.05)
     dash = Dashboard(
-        server, session, rig_id=rig_id, rig=rig, counters=counters, soft_margin=soft_margin
+        server,
+        session,
+        rig_id=rig_id,
+        rig=rig,
+        counters=counters,
+        soft_margin=soft_margin,
+        gate=gate,
     )
     log.info("dashboard at http://%s:%d/ (rig %s)", host, server.get_port(), rig_id)
 
+    failures = {"frame": 0, "background": 0}
+
+    def failed(where: str, exc: Exception) -> None:
+        # One bad frame or query must not take the page down: count it in the health
+        # (dropped, kind "error"), log the first few in full, then every thousandth.
+        failures[where] += 1
+        counters.drop("error", f"{where}: {type(exc).__name__}: {exc}")
+        if failures[where] <= 3 or failures[where] % 1000 == 0:
+            log.error("%s failed (%d so far)", where, failures[where], exc_info=exc)
+
     async def background() -> None:
         while True:
-            await anyio.to_thread.run_sync(dash.refresh_params)
-            await anyio.to_thread.run_sync(dash.refresh_rigs)
+            for refresh in (dash.refresh_params, dash.refresh_rigs):
+                try:
+                    await anyio.to_thread.run_sync(refresh)
+                except Exception as exc:
+                    failed("background", exc)
             await anyio.sleep(DISCOVERY_PERIOD if dash.params_known else HEALTH_PERIOD)
 
     period = 1.0 / SAMPLE_HZ
@@ -561,7 +694,10 @@ async def serve(
             while True:
                 now = time.monotonic()
                 panel, health = now >= next_panel, now >= next_health
-                dash.frame(now, frame_no, panel=panel, health=health)
+                try:
+                    dash.frame(now, frame_no, panel=panel, health=health)
+                except Exception as exc:
+                    failed("frame", exc)
                 if panel:
                     next_panel = now + PANEL_PERIOD
                 if health:
@@ -570,7 +706,8 @@ async def serve(
                     ticks.mark(now)
                 frame_no += 1
                 next_frame = max(next_frame + period, time.monotonic())
-                await anyio.sleep(max(0.0, next_frame - time.monotonic()))
+                # Even when behind, leave viser's sending thread and Zenoh's a moment.
+                await anyio.sleep(max(MIN_FRAME_GAP, next_frame - time.monotonic()))
     finally:
         dash.close()
         server.stop()
@@ -609,4 +746,6 @@ def run_from_cli(args: argparse.Namespace) -> int:
         argv += ["--host", args.host]
     if args.port is not None:
         argv += ["--port", str(args.port)]
+    if getattr(args, "token_file", None):
+        argv += ["--token-file", args.token_file]
     return service.main(argv)

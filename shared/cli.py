@@ -596,10 +596,15 @@ def _add_dashboard_parser(sub: Any) -> None:
     )
     dash.add_argument(
         "--host",
-        help="address to serve on (default the config's, 127.0.0.1); anyone who reaches "
-        "the page can move the rig",
+        help="address to serve on (default the config's, 127.0.0.1); beyond loopback, "
+        "browsers must log in with the dashboard's token to operate the rig",
     )
     dash.add_argument("--port", type=int, help="port to serve on (default the config's, 8080)")
+    dash.add_argument(
+        "--token-file",
+        help="file holding the login token (default: the config's dashboard.token_file; "
+        "served beyond loopback without one, a token is made up and logged)",
+    )
     dash.add_argument("--rig-id", help="rig shown first (default the configuration's)")
     dash.set_defaults(func=cmd_dashboard)
 

@@ -120,6 +120,10 @@ class DashboardConfig:
 
     host: str = "127.0.0.1"
     port: int = 8080
+    #: A file holding the token browsers log in with (relative to the configuration
+    #: file). Without it, a dashboard served beyond loopback makes up a token and logs
+    #: it (``docs/security.md``).
+    token_file: str = ""
 
 
 @dataclass(frozen=True)
@@ -387,6 +391,17 @@ def security_directory(cfg: RigConfig) -> Path:
         return directory
     base = Path(cfg.source).parent if cfg.source.endswith(".toml") else Path.cwd()
     return base / directory
+
+
+def dashboard_token_file(cfg: RigConfig) -> Path | None:
+    """The dashboard's token file (relative to the configuration file), if one is set."""
+    if not cfg.dashboard.token_file:
+        return None
+    path = Path(cfg.dashboard.token_file).expanduser()
+    if path.is_absolute():
+        return path
+    base = Path(cfg.source).parent if cfg.source.endswith(".toml") else Path.cwd()
+    return base / path
 
 
 def with_identity(cfg: RigConfig, identity: str) -> RigConfig:

@@ -30,6 +30,18 @@ from pendulab import messages as m
 SHOTS = ROOT / "artifacts" / "dashboard"
 RATE_HZ = 250.0
 SERVICES = ("acquisition", "estimator", "supervisor", "controller", "logger", "dashboard")
+_RIGS: list[RigProcesses] = []  # the running rig, for the diagnosis of a timeout
+
+
+def _dashboard_diagnosis() -> str:
+    """The dashboard process's state and the end of its log (for a failed wait)."""
+    if not _RIGS:
+        return ""
+    rig = _RIGS[-1]
+    proc = rig.procs.get("dashboard")
+    code = None if proc is None else proc.poll()
+    state = "running" if code is None else f"exited with {code}"
+    return f"\n--- the dashboard process is {state}; its log ends:\n{rig.log('dashboard')[-2500:]}"
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +64,9 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RigProcesses]:
     ) as processes:
         processes.start()
         processes.dashboard_port = port  # type: ignore[attr-defined]
+        _RIGS.append(processes)
         yield processes
+        _RIGS.remove(processes)
 
 
 @pytest.fixture(scope="module")
@@ -85,7 +99,10 @@ def wait_text(page: Any, pattern: str, timeout: float, what: str) -> re.Match[st
             return found
         time.sleep(0.25)
     page.screenshot(path=str(SHOTS / f"timeout-{what.replace(' ', '-')}.png"))
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}; page says:\n{text}")
+    raise AssertionError(
+        f"timed out after {timeout} s waiting for {what}; page says:\n{text}"
+        + _dashboard_diagnosis()
+    )
 
 
 def click(page: Any, label: str) -> None:
@@ -137,8 +154,8 @@ def test_operator_zeroes_balances_stops_and_rearms_from_the_browser(
     click(page, "Release")
     time.sleep(3.0)
     click(page, "Tap the pendulum")
-    # The dashboard sends the browser at most one batch of changes per frame, and its
-    # frames are paced at 50 per second whatever the tick rate (its health's tick rate).
+    # The dashboard changes the page at most once per frame, and its frames are paced at
+    # 50 per second whatever the tick rate (its health's tick rate).
     health = rig.health("dashboard")
     assert health is not None and 0 < health.tick_rate <= 60, health
     plot = page.locator(".uplot", has_text="Pendulum angle")
