@@ -425,6 +425,7 @@ async def run(rt: Runtime) -> None:
         rt.cfg.timing.rate_hz,
         rt.cfg.acquisition.watchdog_ms,
     )
+    next_summary = 0.0
     try:
         while thread.is_alive():
             with anyio.move_on_after(0.2):
@@ -436,7 +437,12 @@ async def run(rt: Runtime) -> None:
                     got = rt.decode(payload, OperatorDisturbance)
                     if got is not None:
                         loop.events.put(("disturb", got[1]))
-            rt.info.update(actuator.latency.summary())
+            # The latency summary sorts up to a minute of samples (a few ms): five times a
+            # second, not after every operator message, or a flood of them would overflow
+            # the operator inbox and push out a genuine re-arm.
+            if (now := time.monotonic()) >= next_summary:
+                rt.info.update(actuator.latency.summary())
+                next_summary = now + 0.2
         if loop.error is not None:
             raise RuntimeError("acquisition loop failed") from loop.error
     finally:

@@ -141,28 +141,34 @@ async def run(rt: Runtime) -> None:
             else:
                 saved = text
 
+    def valid_state(payload: bytes) -> State | None:
+        """The state in ``payload``, or ``None`` (the rejection counted)."""
+        got = rt.decode(payload, State, fresh_state)
+        if got is None:
+            return None
+        if got[1].rig != rt.cfg.rig:
+            rt.counters.drop("rig", f"{got[1].rig} state on a {rt.cfg.rig} rig")
+            return None
+        problem = sup.state_problem(got[1])
+        if problem:
+            rt.counters.drop("shape", problem)
+            return None
+        return got[1]
+
+    def take_state(state: State, now: float) -> None:
+        nonlocal pending, deadline
+        if pending is not None:
+            publish_actuator()  # a new tick overtook the old one
+        sup.on_state(state, now)
+        rt.ticks.mark()
+        if sup.needs_request and not sup.has_request():
+            pending, deadline = sup.tick, now + sup.settings.request_timeout
+        else:
+            publish_actuator()
+
     def handle(key: str, payload: bytes, now: float) -> None:
         nonlocal pending, deadline
-        if key == k.state:
-            got = rt.decode(payload, State, fresh_state)
-            if got is None:
-                return
-            if got[1].rig != rt.cfg.rig:
-                rt.counters.drop("rig", f"{got[1].rig} state on a {rt.cfg.rig} rig")
-                return
-            problem = sup.state_problem(got[1])
-            if problem:
-                rt.counters.drop("shape", problem)
-                return
-            if pending is not None:
-                publish_actuator()  # a new tick overtook the old one
-            sup.on_state(got[1], now)
-            rt.ticks.mark()
-            if sup.needs_request and not sup.has_request():
-                pending, deadline = sup.tick, now + sup.settings.request_timeout
-            else:
-                publish_actuator()
-        elif key == k.request:
+        if key == k.request:
             got_r = rt.decode(payload, Request, fresh_request)
             if got_r is None:
                 return
@@ -205,13 +211,23 @@ async def run(rt: Runtime) -> None:
                     publish_actuator()  # latched: tell the acquisition at once
             publish_status(force=now - last_status >= STATUS_PERIOD)
             continue
-        # Behind? Take everything queued; of the states only the newest matters (the
-        # controller answers the newest, and an old tick's command is no use now).
+        # Behind? Take everything queued; of the states only the newest valid one matters
+        # (the controller answers the newest, and an old tick's command is no use now).
+        # Every state is decoded first: a rejected payload that happens to arrive last
+        # must neither hide the real newest state (its tick would get no command) nor
+        # escape being counted.
         batch = [item, *inbox.drain()]
-        newest_state = max((i for i, it in enumerate(batch) if it[0] == k.state), default=-1)
+        states = {
+            index: state
+            for index, (key, payload, _) in enumerate(batch)
+            if key == k.state and (state := valid_state(payload)) is not None
+        }
+        newest_state = max(states, default=-1)
+        skipped += max(0, len(states) - 1)
         for index, (key, payload, _) in enumerate(batch):
-            if key == k.state and index != newest_state:
-                skipped += 1
+            if key == k.state:
+                if index == newest_state:
+                    take_state(states[index], now)
                 continue
             handle(key, payload, now)
         publish_status()
