@@ -3,8 +3,13 @@
 Run, after the tests and benches whose figures the table shows::
 
     deploy/test.sh tests/test_messages_property.py tests/test_envelope_fuzz.py \\
-        tests/test_file_errors.py tests/test_fileio.py tests/test_secure_profile.py
+        tests/test_file_errors.py tests/test_fileio.py tests/test_secure_profile.py \\
+        tests/test_kill_each_service.py tests/test_network_faults.py tests/test_soak.py \\
+        tests/test_service_fuzz.py
     .venv/bin/python bench/envelope_fuzz.py --cases 10000
+    .venv/bin/python bench/service_fuzz.py --payloads 100000
+    .venv/bin/python bench/network_faults.py --repeats 5
+    .venv/bin/python bench/soak.py --seconds 600 --browser
     .venv/bin/python bench/reliability_report.py            # writes docs/reliability.md
     .venv/bin/python bench/reliability_report.py --check    # exit 1 if it is out of date
 
@@ -29,8 +34,13 @@ DOC = ROOT / "docs" / "reliability.md"
 #: Records in the order the table shows them; any others follow by name.
 ORDER = (
     "faults",
+    "network-faults-tests",
+    "network-faults-bench",
+    "soak-tests",
+    "soak-bench",
     "message-decoders",
-    "services-fuzz",
+    "services-fuzz-tests",
+    "services-fuzz-bench",
     "envelope-fuzz-bench",
     "envelope-fuzz-tests",
     "file-errors",

@@ -212,7 +212,11 @@ class HBridgeScene:
             self._lengths = axis_lengths
         self.hard.visible = self.soft.visible = len(axis_lengths) == 2
         if soft_active != self._soft_active:
-            self.soft.colors = (240, 30, 30) if soft_active else (240, 160, 0)
+            # The property wants one colour per segment end, (N, 2, 3), not one RGB tuple
+            # as the constructor takes.
+            self.soft.colors = segment_colors(
+                (240, 30, 30) if soft_active else (240, 160, 0), len(self.soft.points)
+            )
             self._soft_active = soft_active
         if setpoint is not None:
             self.setpoint.position = (setpoint[0], setpoint[1], 0.004)
@@ -221,6 +225,11 @@ class HBridgeScene:
     def remove(self) -> None:
         """Take the rig out of the scene."""
         self.root.remove()
+
+
+def segment_colors(rgb: tuple[int, int, int], segments: int) -> np.ndarray:
+    """One colour for every end of ``segments`` line segments: shape (segments, 2, 3)."""
+    return np.broadcast_to(np.asarray(rgb, dtype=np.uint8), (segments, 2, 3)).copy()
 
 
 class FurutaScene:

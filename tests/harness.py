@@ -180,7 +180,9 @@ class RigProcesses:
         self.session = zenoh.open(settings.to_config())
         self._subs: list[Any] = []
         self._pubs: dict[str, Any] = {}
-        self._seq = 0
+        # One sequence per key, as every publisher numbers its messages: the logger
+        # counts gaps per key and source.
+        self._seq: dict[str, int] = {}
 
     # -- processes -----------------------------------------------------------------------
 
@@ -282,8 +284,8 @@ class RigProcesses:
         return self._pubs[key]
 
     def put(self, key: str, body: m.Message) -> None:
-        self._seq += 1
-        self._publisher(key).put(m.encode(body, seq=self._seq, src="test-operator"))
+        seq = self._seq[key] = self._seq.get(key, 0) + 1
+        self._publisher(key).put(m.encode(body, seq=seq, src="test-operator"))
 
     def put_raw(self, key: str, payload: bytes) -> None:
         self._publisher(key).put(payload)

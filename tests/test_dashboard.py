@@ -270,3 +270,25 @@ def test_rigs_are_discovered_by_their_services_liveliness() -> None:
     finally:
         other.close()
         hub.close()
+
+
+def test_the_soft_envelope_turns_red_while_a_soft_limit_acts() -> None:
+    """Drawn on a real viser server: the colour property takes one colour per segment end
+    (a plain RGB tuple there failed every frame while a limit acted)."""
+    import viser
+    from harness import free_port
+    from pendulab.dashboard.scene import HBridgeScene
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        rig = HBridgeScene(server.scene, l_p=0.09, soft_margin=0.05)
+        common = {"x": 0.2, "y": 0.0, "theta_p": 0.0, "trace": np.zeros((0, 2)),
+                  "axis_lengths": (0.5, 0.4), "setpoint": None}  # fmt: skip
+        rig.update(soft_active=("+x",), **common)
+        colors = np.asarray(rig.soft.colors)
+        assert colors.shape == (len(rig.soft.points), 2, 3)
+        assert (colors == (240, 30, 30)).all()
+        rig.update(soft_active=(), **common)
+        assert (np.asarray(rig.soft.colors) == (240, 160, 0)).all()
+    finally:
+        server.stop()

@@ -1,0 +1,340 @@
+"""kill -9 of each service in turn while the pendulum balances inverted, under ``pendulab up``.
+
+The launcher runs the whole emulated H-bridge rig (the four loop services, the logger
+and the dashboard) in real time, as a lab runs it. The rig is zeroed (a supervisor state
+file as zeroing leaves it), the pendulum is lifted upright, balanced, and then one
+service is killed with SIGKILL. For each service the test checks what the reliability
+issue asks of it:
+
+* the motors are at 0 V within 3 ticks of the loss being detectable: the acquisition's
+  watchdog for a lost supervisor, the supervisor's state timeout for a lost estimator
+  or acquisition, its request age for a lost controller; the logger and the dashboard
+  are no part of the loop, and the pendulum goes on balancing without them;
+* nothing moves until an explicit re-arm: every command applied after the trip is 0 V,
+  also after the service is back;
+* the launcher restarts the service after its first back-off delay (0.5 s);
+* zeroing survives, except when the acquisition itself restarts: its encoder counters
+  start again from zero, so the supervisor forgets the zeroing and says so;
+* the logger's files show each fault and each recovery, with no sequence gap in any
+  stream of the processes that stayed up.
+
+Lockstep timing, so that "ticks" are the rig's own time whatever the machine's load: the
+emulated rig advances one 1 ms period per actuator command, and the watchdogs, stretched
+by ``config.LOCKSTEP_TIMEOUT_SCALE`` in wall time, still trip on a dead service before
+the next tick is simulated. (In real time this two-core machine stalls for hundreds of
+milliseconds, and the pendulum falls on its own; the real-time figures for a lost link
+come from ``tests/test_network_faults.py``.) The measured times are written to the
+reliability record.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import signal
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+import zenoh
+from harness import Recorder, free_port
+from launching import LauncherRun
+from pendulab import messages as m
+from pendulab.bus import query_latest
+from pendulab.keys import RigKeys
+from pendulab.runlog import find_runs, read_logged, sequence_gaps
+from reliability import record
+from test_rig_services import prezeroed
+
+RATE_HZ = 1000.0  # the H-bridge's rate (harness.write_config)
+#: A dead controller: the supervisor applies its last request for at most this many
+#: ticks (``max_request_age``, its default), then 0 V.
+REQUEST_AGE_TICKS = 2
+SERVICES = ("acquisition", "estimator", "supervisor", "controller", "logger", "dashboard")
+#: The order of the kills: the acquisition last, since it takes the zeroing with it.
+KILL_ORDER = ("dashboard", "logger", "estimator", "controller", "supervisor", "acquisition")
+KEYS = RigKeys("test")
+#: Ticks allowed between the loss becoming detectable and 0 V at the motors.
+SLACK_TICKS = 3
+
+
+class Operator:
+    """The test's operator client: commands numbered per key, as every publisher does."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+        self._pubs: dict[str, Any] = {}
+        self._seq: dict[str, int] = {}
+
+    def send(self, command: str, body: m.Message) -> None:
+        key = KEYS.operator(command)
+        if key not in self._pubs:
+            pub = self.session.declare_publisher(key)
+            deadline = time.monotonic() + 10.0
+            while not pub.matching_status.matching and time.monotonic() < deadline:
+                time.sleep(0.02)
+            self._pubs[key] = pub
+        seq = self._seq[key] = self._seq.get(key, 0) + 1
+        self._pubs[key].put(m.encode(body, seq=seq, src="test-operator"))
+
+
+def latest(session: zenoh.Session, key: str, kind: type[m.Message]) -> Any | None:
+    for _, payload in query_latest(session, key, timeout=2.0):
+        try:
+            return m.decode(payload, kind)[1]
+        except m.MessageError:
+            continue
+    return None
+
+
+def wait(predicate: Any, timeout: float, what: str, run: LauncherRun) -> float:
+    """Wait for ``predicate``; the monotonic time it became true."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return time.monotonic()
+        if run.process.poll() is not None:
+            raise AssertionError(f"the launcher exited while waiting for {what}:\n{run.output()}")
+        time.sleep(0.02)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}:\n{run.output()[-3000:]}")
+
+
+def items_since(recorder: Recorder, t0: float) -> list[tuple[m.Header, Any, float]]:
+    with recorder.lock:
+        return [item for item in recorder.items if item[2] >= t0]
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LauncherRun]:
+    directory = tmp_path_factory.mktemp("kill")
+    acquisition = prezeroed(directory, (0.0, 0.0), 0.0)
+    extra = f"{acquisition}[dashboard]\nport = {free_port()}\n"
+    run = LauncherRun(directory, services=SERVICES, timing="lockstep", extra=extra)
+    try:
+        run.wait_alive(timeout=120.0)
+        yield run
+    finally:
+        run.close()
+
+
+class Balance:
+    """Puts the rig into inverted balance and watches it."""
+
+    def __init__(self, run: LauncherRun) -> None:
+        self.run = run
+        self.session = run.session()
+        self.operator = Operator(self.session)
+        self.subs = []
+        self.sensors = self._record(KEYS.sensors, m.Sensors)
+        self.states = self._record(KEYS.state, m.State)
+        self.requests = self._record(KEYS.request, m.Request)
+        self.actuators = self._record(KEYS.actuator, m.Actuator)
+        self.statuses = self._record(KEYS.status, m.Status)
+
+    def _record(self, key: str, kind: type[m.Message]) -> Recorder:
+        recorder = Recorder(kind)
+        self.subs.append(self.session.declare_subscriber(key, recorder))
+        return recorder
+
+    def status(self) -> m.Status | None:
+        return latest(self.session, KEYS.status, m.Status)
+
+    def start(self) -> None:
+        """Re-arm, lift the pendulum, balance it inverted and let go."""
+        run, op = self.run, self.operator
+        op.send("rearm", m.OperatorRearm())
+        wait(lambda: (s := self.status()) is not None and s.armed, 30, "armed", run)
+        op.send("disturbance", m.OperatorDisturbance(kind="lift"))
+        wait(lambda: self.upright(0.1), 30, "the pendulum lifted upright", run)
+        op.send("mode", m.OperatorMode(mode="inverted"))
+        wait(lambda: (s := self.status()) is not None and s.mode == "inverted", 30, "inverted", run)
+        # Let go only once the controller balances: its requests are for the inverted
+        # mode and the supervisor passes them on.
+        entered = time.monotonic()
+        wait(
+            lambda: any(
+                a.armed and (a.reason == "pass" or a.reason.startswith("soft limit"))
+                for _, a, _ in items_since(self.actuators, entered)
+            ),
+            30,
+            "the controller balancing",
+            run,
+        )
+        op.send("disturbance", m.OperatorDisturbance(kind="release"))
+        time.sleep(2.0)
+        assert self.upright(0.35), f"not balancing: {self.states.last()}; {self.status()}"
+        status = self.status()
+        assert status is not None and status.mode == "inverted" and status.armed, status
+
+    def upright(self, tolerance: float) -> bool:
+        state = self.states.last()
+        return state is not None and abs(state.x[5] - math.pi) < tolerance
+
+
+def last_tick(recorder: Recorder, before: float, default: int | None = None) -> int:
+    """The newest tick among the messages that arrived before ``before``."""
+    ticks = [b.tick for _, b, t in items_since(recorder, 0.0) if t < before]
+    if not ticks and default is not None:
+        return default
+    return max(ticks)
+
+
+def kill(run: LauncherRun, name: str) -> tuple[int, float]:
+    pid = run.children()[name]
+    os.kill(pid, signal.SIGKILL)
+    return pid, time.monotonic()
+
+
+def restarted(run: LauncherRun, name: str, old: int, killed_at: float) -> tuple[float, float]:
+    """Wait for the launcher's new process and its liveliness: (s to the new process,
+    s to its token)."""
+    new_at = wait(lambda: run.children().get(name, old) != old, 30, f"a new {name} process", run)
+    new = run.children()[name]
+    alive_at = wait(lambda: f"{name}: alive (pid {new}" in run.output(), 90, f"{name} alive", run)
+    out = run.output()
+    said = rf"{name}: died \(killed by SIGKILL\)[^;\n]*; restarting in 0\.5 s"
+    assert re.search(said, out), out[-2000:]
+    return new_at - killed_at, alive_at - killed_at
+
+
+def first_zero_applied(sensors: list[m.Sensors], after_tick: int) -> m.Sensors | None:
+    """The first reading after ``after_tick`` whose applied voltages are 0 V."""
+    for s in sensors:
+        if s.tick > after_tick and s.applied and all(u == 0.0 for u in s.applied):
+            return s
+    return None
+
+
+def test_kill_9_of_each_service_during_inverted_balance(rig: LauncherRun) -> None:
+    run = rig
+    balance = Balance(run)
+    rows: list[dict[str, str]] = []
+    figures: dict[str, dict[str, float]] = {}
+    faults: dict[str, str] = {}
+    for name in KILL_ORDER:
+        balance.start()
+        before = balance.status()
+        assert before is not None and before.zeroed
+        last_state = balance.states.last().tick
+        pid, killed_at = kill(run, name)
+        to_process, to_alive = restarted(run, name, pid, killed_at)
+        figure = {"restart_s": to_process, "alive_s": to_alive}
+        if name in ("logger", "dashboard"):
+            # No part of the loop: the pendulum goes on balancing, armed, meanwhile.
+            time.sleep(1.0)
+            during = [b for _, b, _ in items_since(balance.statuses, killed_at)]
+            assert during and all(s.armed and s.mode == "inverted" for s in during), during[-1]
+            assert balance.upright(0.35), balance.states.last()
+            outcome = "the loop went on: inverted, armed, balancing; no fault"
+            safe = "not applicable: no part of the loop"
+        else:
+            tripped_at = wait(
+                lambda: (s := balance.status()) is not None and not s.armed,
+                30,
+                f"the fault after the {name} died",
+                run,
+            )
+            fault = faults[name] = balance.status().fault
+            # Everything the motors were given from the trip on, and a second after the
+            # service is back: 0 V, and the supervisor's commands unarmed.
+            time.sleep(1.0)
+            readings = sorted(
+                (b for _, b, _ in items_since(balance.sensors, killed_at)), key=lambda s: s.tick
+            )
+            if name == "acquisition":
+                # The emulated rig dies with it. The new one starts at 0 V, and the
+                # supervisor keeps it there (latched) and forgets the zeroing.
+                epoch = readings[-1].epoch if readings else None
+                fresh = [s for s in readings if s.epoch == epoch]
+                assert fresh and all(all(u == 0.0 for u in s.applied) for s in fresh)
+                status = balance.status()
+                assert status is not None and not status.zeroed, status
+                assert not status.armed
+                detect = "the supervisor's state timeout"
+                zero = None
+                figure["trip_s"] = tripped_at - killed_at
+            else:
+                if name == "supervisor":
+                    last = last_tick(balance.actuators, killed_at, default=last_state)
+                    limit, detect = 1, "the acquisition's watchdog"
+                elif name == "controller":
+                    last = last_tick(balance.requests, killed_at + 0.05)
+                    limit, detect = REQUEST_AGE_TICKS + 1, "the supervisor's request age limit"
+                else:
+                    last = last_tick(balance.states, killed_at + 0.05)
+                    limit, detect = 1, "the supervisor's state timeout"
+                zero = first_zero_applied(readings, last)
+                assert zero is not None, f"no 0 V reading after the {name} died"
+                # The loss is detectable `limit` ticks after the last message (the next
+                # tick needs it; a controller's last request may serve two more); 0 V at
+                # the motors at most SLACK_TICKS later.
+                assert zero.tick <= last + limit + SLACK_TICKS, (zero.tick, last, limit)
+                after = [s for s in readings if s.tick >= zero.tick]
+                assert all(all(u == 0.0 for u in s.applied) for s in after), "moved before re-arm"
+                figure["ticks_to_zero"] = zero.tick - last
+                figure["ticks_detectable"] = limit
+                figure["trip_s"] = tripped_at - killed_at
+                status = balance.status()
+                assert status is not None and status.zeroed, f"zeroing lost: {status}"
+                assert tuple(status.axis_lengths) == tuple(before.axis_lengths)
+            # The supervisor's commands once the loop runs again: 0 V and unarmed.
+            wait(
+                lambda t0=tripped_at: len(items_since(balance.actuators, t0 + 0.1)) >= 10,
+                30,
+                "the supervisor's commands after the trip",
+                run,
+            )
+            unarmed = [b for _, b, _ in items_since(balance.actuators, tripped_at + 0.1)]
+            assert all(not a.armed and all(u == 0.0 for u in a.u) for a in unarmed)
+            assert not balance.status().armed, "re-armed by itself"
+            outcome = f"0 V latched ({fault})"
+            if name == "acquisition":
+                outcome += "; zeroing forgotten on purpose (the counters restarted)"
+            else:
+                outcome += "; zeroing kept"
+            safe = f"{figure['trip_s']:.2f} s to the latched fault (detected by {detect})"
+            if zero is not None:
+                safe += (
+                    f"; 0 V at the motors {figure['ticks_to_zero']:.0f} ticks after the last "
+                    f"message, detectable after {limit}"
+                )
+        figures[name] = figure
+        rows.append(
+            {
+                "what": f"kill -9 of the {name} during inverted balance (pendulab up, "
+                f"lockstep at {RATE_HZ:.0f} Hz)",
+                "how_often": "1",
+                "outcome": outcome,
+                "safe_state": safe,
+                "recovery": f"the launcher restarted it after {to_process:.2f} s, alive after "
+                f"{to_alive:.2f} s" + ("; re-arm" if name not in ("logger", "dashboard") else ""),
+                "source": "tests/test_kill_each_service.py",
+            }
+        )
+        # Re-arm: back to idle, never straight to balancing (after the acquisition the
+        # rig is armed but unzeroed: zeroing is the next thing an operator does).
+        balance.operator.send("rearm", m.OperatorRearm())
+        wait(lambda: (s := balance.status()) is not None and s.armed, 30, "re-armed", run)
+        assert balance.status().mode == "idle"
+
+    # The logger's files: each fault, each re-arm after it, and no gap in any stream.
+    runs = find_runs(run.directory / "runs", "test")
+    assert len(runs) >= 2, runs  # the killed logger's run and the new one
+    changes: list[tuple[bool, str]] = []  # (armed, fault) as the log shows them change
+    for paths in runs.values():
+        messages, _ = read_logged(paths)
+        tracker = sequence_gaps(messages)
+        assert tracker.gaps == 0, {k: s for k, s in tracker.streams.items() if s.gaps}
+        for message in messages:
+            if message.key == KEYS.status:
+                status = m.decode(message.payload, m.Status)[1]
+                if not changes or changes[-1] != (status.armed, status.fault):
+                    changes.append((status.armed, status.fault))
+    for name, fault in faults.items():
+        where = [i for i, (armed, text) in enumerate(changes) if not armed and text == fault]
+        assert where, f"the {name} fault {fault!r} is not in the log: {changes}"
+        assert any(armed for armed, _ in changes[where[-1] :]), f"no re-arm after {fault!r}"
+    record("faults", rows, figures=figures)
+    print(figures)
