@@ -9,6 +9,7 @@ commands with ``put``, state with subscribers and ``get``.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import socket
@@ -17,7 +18,7 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -43,6 +44,40 @@ CHROMIUM_FLAGS = [
     "--disable-sync",
     "--no-first-run",
 ]
+
+
+def matched_publisher(session: zenoh.Session, key: str, timeout: float = 10.0) -> Any:
+    """A publisher on ``key`` once some subscriber matches it (or ``timeout`` passed).
+
+    A put from a publisher that Zenoh has not yet routed to the subscriber is lost;
+    waiting for the match makes the first operator command count.
+    """
+    pub = session.declare_publisher(key)
+    deadline = time.monotonic() + timeout
+    while not pub.matching_status.matching and time.monotonic() < deadline:
+        time.sleep(0.02)
+    return pub
+
+
+@contextlib.contextmanager
+def chromium_page(url: str) -> Iterator[Any]:
+    """A Playwright page in Debian's headless Chromium, opened at ``url``.
+
+    Never ``playwright install``: the browser is the system's (``deploy/test.sh``
+    installs the ``chromium`` package), started with :data:`CHROMIUM_FLAGS`.
+    """
+    from playwright.sync_api import sync_playwright
+
+    assert Path(CHROMIUM).exists(), f"{CHROMIUM} missing: deploy/test.sh installs Debian's chromium"
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
+        try:
+            tab = browser.new_page(viewport={"width": 1400, "height": 1000})
+            tab.set_default_timeout(30_000)
+            tab.goto(url)
+            yield tab
+        finally:
+            browser.close()
 
 
 def free_port() -> int:
@@ -270,17 +305,9 @@ class RigProcesses:
         return rec
 
     def _publisher(self, key: str) -> Any:
-        """A publisher on ``key`` that some subscriber already matches.
-
-        A put from a publisher that Zenoh has not yet routed to the subscriber is lost;
-        waiting for the match makes the first operator command count.
-        """
+        """A publisher on ``key`` that some subscriber already matches (one per key)."""
         if key not in self._pubs:
-            pub = self.session.declare_publisher(key)
-            deadline = time.monotonic() + 10.0
-            while not pub.matching_status.matching and time.monotonic() < deadline:
-                time.sleep(0.02)
-            self._pubs[key] = pub
+            self._pubs[key] = matched_publisher(self.session, key)
         return self._pubs[key]
 
     def put(self, key: str, body: m.Message) -> None:

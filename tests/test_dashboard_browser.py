@@ -20,11 +20,10 @@ import math
 import re
 import time
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import pytest
-from harness import CHROMIUM, CHROMIUM_FLAGS, ROOT, RigProcesses, free_port
+from harness import ROOT, RigProcesses, chromium_page, free_port
 from pendulab import messages as m
 
 SHOTS = ROOT / "artifacts" / "dashboard"
@@ -71,18 +70,10 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RigProcesses]:
 
 @pytest.fixture(scope="module")
 def page(rig: RigProcesses) -> Iterator[Any]:
-    from playwright.sync_api import sync_playwright
-
-    assert Path(CHROMIUM).exists(), f"{CHROMIUM} missing: deploy/test.sh installs Debian's chromium"
     SHOTS.mkdir(parents=True, exist_ok=True)
-    with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
-        tab = browser.new_page(viewport={"width": 1400, "height": 1000})
-        tab.set_default_timeout(30_000)
-        tab.goto(f"http://127.0.0.1:{rig.dashboard_port}/")  # type: ignore[attr-defined]
+    with chromium_page(f"http://127.0.0.1:{rig.dashboard_port}/") as tab:  # type: ignore[attr-defined]
         tab.get_by_role("button", name="EMERGENCY STOP").wait_for(timeout=60_000)
         yield tab
-        browser.close()
 
 
 def panel_text(page: Any) -> str:

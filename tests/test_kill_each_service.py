@@ -39,7 +39,7 @@ from typing import Any
 
 import pytest
 import zenoh
-from harness import Recorder, free_port
+from harness import Recorder, free_port, matched_publisher
 from launching import LauncherRun
 from pendulab import messages as m
 from pendulab.bus import query_latest
@@ -71,11 +71,7 @@ class Operator:
     def send(self, command: str, body: m.Message) -> None:
         key = KEYS.operator(command)
         if key not in self._pubs:
-            pub = self.session.declare_publisher(key)
-            deadline = time.monotonic() + 10.0
-            while not pub.matching_status.matching and time.monotonic() < deadline:
-                time.sleep(0.02)
-            self._pubs[key] = pub
+            self._pubs[key] = matched_publisher(self.session, key)
         seq = self._seq[key] = self._seq.get(key, 0) + 1
         self._pubs[key].put(m.encode(body, seq=seq, src="test-operator"))
 
@@ -153,15 +149,22 @@ class Balance:
         # Let go only once the controller balances: its requests are for the inverted
         # mode and the supervisor passes them on.
         entered = time.monotonic()
-        wait(
-            lambda: any(
-                a.armed and (a.reason == "pass" or a.reason.startswith("soft limit"))
-                for _, a, _ in items_since(self.actuators, entered)
-            ),
-            30,
-            "the controller balancing",
-            run,
-        )
+        try:
+            wait(
+                lambda: any(
+                    a.armed and (a.reason == "pass" or a.reason.startswith("soft limit"))
+                    for _, a, _ in items_since(self.actuators, entered)
+                ),
+                30,
+                "the controller balancing",
+                run,
+            )
+        except AssertionError:
+            reasons = {a.reason for _, a, _ in items_since(self.actuators, entered)}
+            raise AssertionError(
+                f"the controller did not balance: commands {reasons}, status {self.status()}, "
+                f"last request {self.requests.last()}"
+            ) from None
         op.send("disturbance", m.OperatorDisturbance(kind="release"))
         time.sleep(2.0)
         assert self.upright(0.35), f"not balancing: {self.states.last()}; {self.status()}"
