@@ -10,6 +10,8 @@ commands with ``put``, state with subscribers and ``get``.
 from __future__ import annotations
 
 import contextlib
+import json
+import math
 import os
 import signal
 import socket
@@ -343,3 +345,47 @@ class RigProcesses:
 
     def health(self, service: str) -> m.Health | None:
         return self.get(self.keys.health(service), m.Health)
+
+
+# -- rig states the tests start from ---------------------------------------------------
+
+TRAVEL = (0.50, 0.40)  # the emulated rig's default carriage travel [m]
+
+
+def prezeroed(
+    tmp: Path, start: tuple[float, float], angle_deg: float, *, held: bool = False
+) -> str:
+    """A supervisor state file as zeroing leaves it, for a rig that powered up here.
+
+    The encoders read zero at power-up, so the rig's centre is at minus the start
+    position and the hanging pendulum at minus the start angle. The supervisor
+    restores it latched, as after any restart.
+    """
+    saved = {
+        "mode": "idle",
+        "zeroing_speed_rpm": 150.0,
+        "setpoint": [0.0, 0.0],
+        "epoch": None,
+        "zeroing": {
+            "origin": [-start[0], -start[1]],
+            "axis_lengths": list(TRAVEL),
+            "pendulum_zero": -math.radians(angle_deg),
+        },
+    }
+    (tmp / "supervisor-state.json").write_text(json.dumps(saved))
+    return (
+        f"[acquisition]\nstart_x = {start[0]}\nstart_y = {start[1]}\n"
+        f"start_angle_deg = {angle_deg}\nhold_pendulum = {str(held).lower()}\n"
+    )
+
+
+def rearm_and_enter(rig: RigProcesses, mode: str) -> None:
+    """Re-arm the rig and enter ``mode`` (waiting for the supervisor to say so)."""
+    rig.wait_for(lambda: rig.status() is not None, 30, "supervisor status")
+    rig.operator("rearm", m.OperatorRearm())
+    rig.wait_for(lambda: rig.status().armed, 10, "re-armed")
+    rig.operator("mode", m.OperatorMode(mode=mode))
+    try:
+        rig.wait_for(lambda: rig.status().mode == mode, 30, f"mode {mode}")
+    except AssertionError as exc:
+        raise AssertionError(f"{exc}; status {rig.status()}") from None

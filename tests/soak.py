@@ -35,7 +35,6 @@ stage's tick numbers with no sequence gap means the stage never produced that ti
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import signal
@@ -49,7 +48,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from harness import RigProcesses
+from harness import RigProcesses, prezeroed
 from pendulab import messages as m
 from pendulab.keys import RigKeys
 from pendulab.runlog import FileReport, SequenceTracker, StreamSequence, iter_logged, peek_header
@@ -115,15 +114,8 @@ def realtime_config(rate_hz: float, dashboard_port: int, rotate_mb: float) -> tu
 
 def write_prezeroed(directory: Path) -> None:
     """A supervisor state file as zeroing leaves it, for a rig powered up at its centre
-    with the pendulum hanging (as ``prezeroed`` in ``tests/test_rig_services.py``)."""
-    saved = {
-        "mode": "idle",
-        "zeroing_speed_rpm": 150.0,
-        "setpoint": [0.0, 0.0],
-        "epoch": None,
-        "zeroing": {"origin": [0.0, 0.0], "axis_lengths": [0.50, 0.40], "pendulum_zero": 0.0},
-    }
-    (directory / "supervisor-state.json").write_text(json.dumps(saved))
+    with the pendulum hanging (``harness.prezeroed``)."""
+    prezeroed(directory, (0.0, 0.0), 0.0)
 
 
 # ---------------------------------------------------------------------------- memory

@@ -39,14 +39,13 @@ from typing import Any
 
 import pytest
 import zenoh
-from harness import Recorder, free_port, matched_publisher
+from harness import Recorder, free_port, matched_publisher, prezeroed
 from launching import LauncherRun
 from pendulab import messages as m
 from pendulab.bus import query_latest
 from pendulab.keys import RigKeys
 from pendulab.runlog import find_runs, read_logged, sequence_gaps
 from reliability import record
-from test_rig_services import prezeroed
 
 RATE_HZ = 1000.0  # the H-bridge's rate (harness.write_config)
 #: A dead controller: the supervisor applies its last request for at most this many

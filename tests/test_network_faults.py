@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import bisect
 import itertools
-import json
 import math
 import os
 import sys
@@ -51,7 +50,7 @@ import netns
 import pytest
 import reliability
 import zenoh
-from harness import CORE
+from harness import CORE, prezeroed
 from netns import Network
 from pendulab import messages as m
 from pendulab import security
@@ -121,18 +120,6 @@ directory = "{tmp / "runs"}"
     path = tmp / f"{machine}.toml"
     path.write_text(text)
     return path
-
-
-def prezeroed(tmp: Path) -> None:
-    """A zeroed state file for a rig that powered up centred, pendulum hanging."""
-    saved = {
-        "mode": "idle",
-        "zeroing_speed_rpm": 150.0,
-        "setpoint": [0.0, 0.0],
-        "epoch": None,
-        "zeroing": {"origin": [0.0, 0.0], "axis_lengths": [0.5, 0.4], "pendulum_zero": 0.0},
-    }
-    (tmp / "supervisor-state.json").write_text(json.dumps(saved))
 
 
 @dataclass(frozen=True, slots=True)
@@ -259,7 +246,7 @@ class SplitRig:
             (None, net.host_device("o"), f"{host_side}/{subnet.prefixlen}"),
         )
         security.generate(tmp / "credentials")
-        prezeroed(tmp)
+        prezeroed(tmp, (0.0, 0.0), 0.0)  # the rig powered up centred, pendulum hanging
         cable_rig = net.links[CABLE].address("a")
         # The router listens on every address of the rig computer: the acquisition
         # beside it, the control computer over the cable, the operator on their link.

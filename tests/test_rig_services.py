@@ -8,7 +8,6 @@ machine's load.
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from pathlib import Path
@@ -16,48 +15,8 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
-from harness import CORE, RigProcesses
+from harness import CORE, TRAVEL, RigProcesses, prezeroed, rearm_and_enter
 from pendulab import messages as m
-
-TRAVEL = (0.50, 0.40)  # the emulated rig's default carriage travel [m]
-
-
-def prezeroed(
-    tmp: Path, start: tuple[float, float], angle_deg: float, *, held: bool = False
-) -> str:
-    """A supervisor state file as zeroing leaves it, for a rig that powered up here.
-
-    The encoders read zero at power-up, so the rig's centre is at minus the start
-    position and the hanging pendulum at minus the start angle. The supervisor
-    restores it latched, as after any restart.
-    """
-    saved = {
-        "mode": "idle",
-        "zeroing_speed_rpm": 150.0,
-        "setpoint": [0.0, 0.0],
-        "epoch": None,
-        "zeroing": {
-            "origin": [-start[0], -start[1]],
-            "axis_lengths": list(TRAVEL),
-            "pendulum_zero": -math.radians(angle_deg),
-        },
-    }
-    (tmp / "supervisor-state.json").write_text(json.dumps(saved))
-    return (
-        f"[acquisition]\nstart_x = {start[0]}\nstart_y = {start[1]}\n"
-        f"start_angle_deg = {angle_deg}\nhold_pendulum = {str(held).lower()}\n"
-    )
-
-
-def rearm_and_enter(rig: RigProcesses, mode: str) -> None:
-    rig.wait_for(lambda: rig.status() is not None, 30, "supervisor status")
-    rig.operator("rearm", m.OperatorRearm())
-    rig.wait_for(lambda: rig.status().armed, 10, "re-armed")
-    rig.operator("mode", m.OperatorMode(mode=mode))
-    try:
-        rig.wait_for(lambda: rig.status().mode == mode, 30, f"mode {mode}")
-    except AssertionError as exc:
-        raise AssertionError(f"{exc}; status {rig.status()}") from None
 
 
 def wait_sim_time(
@@ -100,7 +59,13 @@ def test_soft_limit_stops_a_controller_driving_into_a_wall(tmp_path: Path) -> No
     """A rogue controller asks for +X forever; the supervisor's soft limit stops it."""
     extra = prezeroed(tmp_path, (0.0, 0.0), 0.0)
     services = ("acquisition", "estimator", "supervisor")
-    with RigProcesses(tmp_path, services=services, extra_config=extra) as rig:
+    # The "controller" is a callback in this test's process, which shares its interpreter
+    # with the recorders and the queries: a late answer now and then must not read as a
+    # silent controller, since this test is about the soft limit.
+    tolerant = "max_request_age_ticks = 50"
+    with RigProcesses(
+        tmp_path, services=services, extra_config=extra, supervisor_extra=tolerant
+    ) as rig:
         rig.start()
         push = {"u": (-12.0, 12.0)}  # Table 6.4.2: motor 1 back, motor 2 forward = +X
         request_pub = rig.session.declare_publisher(rig.keys.request)

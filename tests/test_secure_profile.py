@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 import reliability
 import zenoh
-from harness import RigProcesses
+from harness import RigProcesses, prezeroed
 from pendulab import config as config_mod
 from pendulab import messages as m
 from pendulab import security
@@ -26,19 +26,6 @@ from pendulab.bus import ZenohSettings
 ROGUE_VOLTS = (24.4, 24.4)
 ROGUE_REQUEST = (20.0, -20.0)
 ATTACKS = 150
-
-
-def prezeroed(tmp: Path) -> str:
-    """A zeroed state file for a rig that powered up at the centre, pendulum hanging."""
-    saved = {
-        "mode": "idle",
-        "zeroing_speed_rpm": 150.0,
-        "setpoint": [0.0, 0.0],
-        "epoch": None,
-        "zeroing": {"origin": [0.0, 0.0], "axis_lengths": [0.5, 0.4], "pendulum_zero": 0.0},
-    }
-    (tmp / "supervisor-state.json").write_text(json.dumps(saved))
-    return "[acquisition]\nstart_x = 0.0\nstart_y = 0.0\nstart_angle_deg = 0.0\n"
 
 
 def session_as(
@@ -115,7 +102,7 @@ def test_the_policy_lets_each_identity_write_only_its_own_keys() -> None:
 
 
 def test_a_rogue_client_moves_nothing_and_is_logged(tmp_path: Path) -> None:
-    extra = prezeroed(tmp_path)
+    extra = prezeroed(tmp_path, (0.0, 0.0), 0.0)
     with RigProcesses(tmp_path, secure=True, extra_config=extra, operators=("alice",)) as rig:
         rig.start(timeout=240.0)  # the controller designs its laws first
         endpoint = f"tcp/127.0.0.1:{rig.port}"

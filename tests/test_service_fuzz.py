@@ -33,12 +33,11 @@ import numpy as np
 import pytest
 import reliability
 import wirefuzz
-from harness import CORE, RigProcesses
+from harness import CORE, RigProcesses, prezeroed, rearm_and_enter
 from pendulab import messages as m
 from pendulab.bus import Counters, decode_counted
 from pendulab.keys import KEY_TABLE, SERVICES, RigKeys
 from pendulab.runlog import peek_header
-from test_rig_services import prezeroed, rearm_and_enter
 
 KEYS = RigKeys("test")
 SEED = 20261213
