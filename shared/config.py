@@ -384,24 +384,23 @@ def load(path: str | Path) -> RigConfig:
     return cfg
 
 
+def _beside_config(cfg: RigConfig, path: str) -> Path:
+    """``path`` as a configuration names it: relative to the configuration file."""
+    resolved = Path(path).expanduser()
+    if resolved.is_absolute():
+        return resolved
+    base = Path(cfg.source).parent if cfg.source.endswith(".toml") else Path.cwd()
+    return base / resolved
+
+
 def security_directory(cfg: RigConfig) -> Path:
     """The secure profile's credentials directory (relative to the configuration file)."""
-    directory = Path(cfg.security.directory).expanduser()
-    if directory.is_absolute():
-        return directory
-    base = Path(cfg.source).parent if cfg.source.endswith(".toml") else Path.cwd()
-    return base / directory
+    return _beside_config(cfg, cfg.security.directory)
 
 
 def dashboard_token_file(cfg: RigConfig) -> Path | None:
     """The dashboard's token file (relative to the configuration file), if one is set."""
-    if not cfg.dashboard.token_file:
-        return None
-    path = Path(cfg.dashboard.token_file).expanduser()
-    if path.is_absolute():
-        return path
-    base = Path(cfg.source).parent if cfg.source.endswith(".toml") else Path.cwd()
-    return base / path
+    return _beside_config(cfg, cfg.dashboard.token_file) if cfg.dashboard.token_file else None
 
 
 def with_identity(cfg: RigConfig, identity: str) -> RigConfig:
