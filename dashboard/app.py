@@ -632,7 +632,11 @@ async def serve(
         ``token_file`` (or the token in the environment) cannot be used.
     """
     import viser
+    from pendulab.dashboard import wakeup
 
+    # Before the server exists: its message buffers must be made with the safe wake-up.
+    if not wakeup.install():
+        log.warning("this viser's message buffer is not the expected one: a page may freeze")
     exposed = host not in LOOPBACK
     token, source = choose_token(token_file, exposed=exposed)
     gate = LoginGate(token)
