@@ -34,6 +34,7 @@ DOC = ROOT / "docs" / "reliability.md"
 #: Records in the order the table shows them; any others follow by name.
 ORDER = (
     "faults",
+    "faults-router",
     "network-faults-tests",
     "network-faults-bench",
     "soak-tests",

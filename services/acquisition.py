@@ -340,7 +340,13 @@ class Loop:
         if not self.tripped and now - received > self.watchdog_s:
             self.tripped = True
             self.trip_reason = f"no actuator command for {1e3 * (now - received):.0f} ms"
-            self.rt.log.warning("watchdog tripped: %s; 0 V until re-armed", self.trip_reason)
+            # The ticks go in the log: when the network is gone, nobody else can see them.
+            self.rt.log.warning(
+                "watchdog tripped: %s (the last for tick %d); 0 V from tick %d until re-armed",
+                self.trip_reason,
+                tick,
+                expected_tick + 1,
+            )
         if tick != expected_tick:
             self.actuator.latency.late += 1
         return np.zeros(self.backend.n_inputs) if self.tripped else cmd

@@ -624,7 +624,9 @@ class Launcher:
         self._strangers: set[str] = set()
         self._session: zenoh.Session | None = None
         self._router: _Child | None = None
-        self._router_starts = 0
+        # Consecutive router failures, reset once it stayed up (as for the services).
+        self._router_failures = 0
+        self._router_started_at = 0.0
         self._router_restart_at: float | None = None
 
     # -- reporting -----------------------------------------------------------------------
@@ -741,7 +743,7 @@ class Launcher:
             log.close()
             return str(exc)
         self._router = _Child(process, log)
-        self._router_starts += 1
+        self._router_started_at = time.monotonic()
         problem = wait_for_listener(self.cfg.zenoh.connect[0], process, 30.0)
         if not problem:
             self.say(f"router: started (pid {process.pid}), log {self.log_path('router')}")
@@ -754,7 +756,11 @@ class Launcher:
             return
         if self._router_restart_at is None:
             code = router.process.returncode
-            delay = RestartPolicy().delay(min(self._router_starts, 6))
+            policy = RestartPolicy()
+            if now - self._router_started_at >= policy.stable_after:
+                self._router_failures = 0
+            self._router_failures += 1
+            delay = policy.delay(min(self._router_failures, 64))
             self.say(f"router: died ({describe_exit(code)}); restarting in {delay:.1f} s")
             self._router_restart_at = now + delay
         elif now >= self._router_restart_at:

@@ -82,8 +82,12 @@ class LauncherRun:
         The services the configuration lists.
     timing : str
         ``"lockstep"`` or ``"realtime"``.
+    identity : str or None
+        The secure profile (``secure=True`` in ``settings``): the identity whose
+        credentials the test's session carries (an operator, e.g. ``"cli"``).
     **settings
-        Passed to ``harness.write_config`` (``extra``, ``supervisor_extra``, ``rate``).
+        Passed to ``harness.write_config`` (``extra``, ``supervisor_extra``, ``rate``,
+        ``secure``).
     """
 
     def __init__(
@@ -92,10 +96,12 @@ class LauncherRun:
         *args: str,
         services: Sequence[str] = RIG_SERVICES,
         timing: str = "lockstep",
+        identity: str | None = None,
         **settings: Any,
     ) -> None:
         directory.mkdir(parents=True, exist_ok=True)
         self.directory = directory
+        self.identity = identity
         self.services = list(services)
         self.port = free_port()
         self.hub = f"tcp/127.0.0.1:{self.port}"
@@ -120,6 +126,11 @@ class LauncherRun:
         """A client session on the launcher's hub (opened once the hub listens)."""
         if self._session is None:
             settings = ZenohSettings(mode="client", connect=(self.hub,))
+            if self.identity is not None:
+                from pendulab import config as config_mod
+
+                cfg = config_mod.with_identity(config_mod.load(self.config), self.identity)
+                settings = cfg.zenoh
 
             def hub_up() -> bool:
                 try:
@@ -169,6 +180,17 @@ class LauncherRun:
                     found[module.rsplit(".", 1)[1]] = pid
         return found
 
+    def router(self) -> int | None:
+        """The pid of the secure profile's router the launcher runs, if one is up."""
+        for pid in _pids():
+            stat = _proc_stat(pid)
+            if stat is None or stat[1] != self.process.pid or stat[0] == "Z":
+                continue
+            cmd = _cmdline(pid)
+            if "pendulab.security" in cmd and "router" in cmd:
+                return pid
+        return None
+
     def services_of_this_run(self) -> list[int]:
         """Every live service process using this run's configuration, wherever it hangs."""
         return [
@@ -177,6 +199,17 @@ class LauncherRun:
             if process_running(pid)
             and str(self.config) in (cmd := _cmdline(pid))
             and any(part.startswith("pendulab.services.") for part in cmd)
+        ]
+
+    def routers_of_this_run(self) -> list[int]:
+        """Every live router process using this run's configuration (the launcher starts
+        it in a session of its own, so it is not killed with the launcher)."""
+        return [
+            pid
+            for pid in _pids()
+            if process_running(pid)
+            and str(self.config) in (cmd := _cmdline(pid))
+            and "pendulab.security" in cmd
         ]
 
     def close(self) -> None:
@@ -188,7 +221,7 @@ class LauncherRun:
             except subprocess.TimeoutExpired:
                 self.process.kill()
                 self.process.wait(timeout=10)
-        for pid in self.services_of_this_run():
+        for pid in (*self.services_of_this_run(), *self.routers_of_this_run()):
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
         if self._session is not None:

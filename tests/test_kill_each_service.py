@@ -18,6 +18,11 @@ issue asks of it:
 * the logger's files show each fault and each recovery, with no sequence gap in any
   stream of the processes that stayed up.
 
+The router of the secure profile is killed the same way in a run of its own
+(:func:`test_kill_9_of_the_router_in_the_secure_profile`): with it every link goes,
+the acquisition's watchdog is what puts the motors at 0 V, and the clients find the
+restarted router by themselves.
+
 Lockstep timing, so that "ticks" are the rig's own time whatever the machine's load: the
 emulated rig advances one 1 ms period per actuator command, and the watchdogs, stretched
 by ``config.LOCKSTEP_TIMEOUT_SCALE`` in wall time, still trip on a dead service before
@@ -101,7 +106,7 @@ def items_since(recorder: Recorder, t0: float) -> list[tuple[m.Header, Any, floa
         return [item for item in recorder.items if item[2] >= t0]
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture()
 def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LauncherRun]:
     directory = tmp_path_factory.mktemp("kill")
     acquisition = prezeroed(directory, (0.0, 0.0), 0.0)
@@ -342,4 +347,175 @@ def test_kill_9_of_each_service_during_inverted_balance(rig: LauncherRun) -> Non
             # (it was checked live above); every earlier one must be in the file.
             assert any(armed for armed, _ in changes[where[-1] :]), f"no re-arm after {fault!r}"
     record("faults", rows, figures=figures)
+    print(figures)
+
+
+# -- the secure profile's router ---------------------------------------------------------
+
+#: The acquisition's log line when its watchdog trips (services/acquisition.py).
+TRIP_LINE = re.compile(
+    r"watchdog tripped: no actuator command for (\d+) ms \(the last for tick (-?\d+)\); "
+    r"0 V from tick (\d+) until re-armed"
+)
+
+
+ROUTER_TEST_WATCHDOG_MS = 5.0
+
+
+@pytest.fixture()
+def secure_rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LauncherRun]:
+    from pendulab import security
+
+    directory = tmp_path_factory.mktemp("kill-router")
+    security.generate(directory / "credentials")
+    acquisition = prezeroed(directory, (0.0, 0.0), 0.0)
+    # 0.5 s in lockstep: shorter than the router's own restart back-off, so the outage
+    # always trips it (with the default 2 s the clients may be back first, and lockstep
+    # would merely have paused the rig).
+    acquisition += f"watchdog_ms = {ROUTER_TEST_WATCHDOG_MS}\n"
+    extra = f"{acquisition}[dashboard]\nport = {free_port()}\n"
+    run = LauncherRun(
+        directory, services=SERVICES, timing="lockstep", extra=extra, secure=True,
+        identity="cli",
+    )  # fmt: skip
+    try:
+        run.wait_alive(timeout=120.0)
+        yield run
+    finally:
+        run.close()
+
+
+def gaps_outside(messages: list[Any], start: float, end: float) -> list[str]:
+    """The sequence gaps of the logged streams that the interval ``start``..``end``
+    (monotonic time) does not explain: those whose last message before and first after
+    both lie before ``start`` or both after ``end``."""
+    from pendulab.runlog import peek_header
+
+    last: dict[tuple[str, str], m.Header] = {}
+    unexplained = []
+    for message in messages:
+        header = peek_header(message.payload)
+        if header is None:
+            continue
+        stream = (message.key, header.src)
+        before = last.get(stream)
+        last[stream] = header
+        if before is None or header.seq <= before.seq + 1:
+            continue
+        if before.t > end or header.t < start:
+            unexplained.append(
+                f"{stream}: seq {before.seq} (t {before.t:.3f}) -> {header.seq} "
+                f"(t {header.t:.3f}), outage {start:.3f}..{end:.3f}"
+            )
+    return unexplained
+
+
+def test_kill_9_of_the_router_in_the_secure_profile(secure_rig: LauncherRun) -> None:
+    run = secure_rig
+    log_path = run.directory / "runs" / "logs" / "acquisition.log"
+    balance = Balance(run)
+    balance.start()
+    before = balance.status()
+    assert before is not None and before.zeroed
+    router = run.router()
+    assert router is not None, run.output()[-2000:]
+    trips_before = len(TRIP_LINE.findall(log_path.read_text()))
+    last_seen = balance.actuators.last().tick
+
+    os.kill(router, signal.SIGKILL)
+    killed_at = time.monotonic()
+    new_at = wait(lambda: run.router() not in (None, router), 30, "a new router process", run)
+    new = run.router()
+    listening_at = wait(
+        lambda: f"router: started (pid {new})" in run.output(), 60, "the router listening", run
+    )
+    out = run.output()
+    said = r"router: died \(killed by SIGKILL\)[^;\n]*; restarting in 0\.5 s"
+    assert re.search(said, out), out[-2000:]
+
+    # The acquisition lost its commands with the router: its watchdog put 0 V on the
+    # motors at the next tick, as its log says (nobody else could see it then).
+    wait(
+        lambda: len(TRIP_LINE.findall(log_path.read_text())) > trips_before,
+        30,
+        "the acquisition's watchdog",
+        run,
+    )
+    trips = TRIP_LINE.findall(log_path.read_text())
+    assert len(trips) == trips_before + 1, trips
+    _, last_command, zero_tick = (int(v) for v in trips[-1])
+    assert last_command >= last_seen, (last_command, last_seen)
+    detectable = 1  # the next tick needs the command that did not come
+    assert zero_tick - last_command <= detectable + SLACK_TICKS, (zero_tick, last_command)
+
+    # Every client finds the new router by itself: all six services alive again.
+    alive_at = wait(lambda: set(SERVICES) <= run.alive(), 90, "every service back", run)
+    tripped_at = wait(
+        lambda: (s := balance.status()) is not None and not s.armed, 30, "the latched fault", run
+    )
+    status = balance.status()
+    fault = status.fault
+    assert status.zeroed and tuple(status.axis_lengths) == tuple(before.axis_lengths), status
+    # Nothing moves until re-arm: every reading since the trip is 0 V, watchdog tripped,
+    # and the supervisor's commands once it hears the rig again are 0 V and unarmed.
+    wait(
+        lambda: len(items_since(balance.actuators, alive_at)) >= 10,
+        30,
+        "the supervisor's commands after the router came back",
+        run,
+    )
+    time.sleep(1.0)
+    readings = [b for _, b, _ in items_since(balance.sensors, killed_at) if b.tick >= zero_tick]
+    assert readings, "no reading from the acquisition after the router came back"
+    assert all(s.watchdog_tripped and all(u == 0.0 for u in s.applied) for s in readings)
+    unarmed = [b for _, b, _ in items_since(balance.actuators, alive_at)]
+    assert all(not a.armed and all(u == 0.0 for u in a.u) for a in unarmed), unarmed[-1]
+    assert not balance.status().armed, "re-armed by itself"
+
+    balance.operator.send("rearm", m.OperatorRearm())
+    rearmed_at = wait(lambda: (s := balance.status()) is not None and s.armed, 30, "re-armed", run)
+    assert balance.status().mode == "idle"
+    # And the rig is operable again: it balances once more.
+    balance.start()
+
+    # The logger stayed up: its file shows the fault and the re-arm, and a stream has a
+    # gap only where the router was gone (what was published then had nowhere to go).
+    time.sleep(1.0)
+    runs = find_runs(run.directory / "runs", "test")
+    messages = [msg for paths in runs.values() for msg in read_logged(paths)[0]]
+    assert not gaps_outside(messages, killed_at, alive_at), gaps_outside(
+        messages, killed_at, alive_at
+    )
+    changes: list[tuple[bool, str]] = []
+    for message in messages:
+        if message.key == KEYS.status:
+            logged = m.decode(message.payload, m.Status)[1]
+            if not changes or changes[-1] != (logged.armed, logged.fault):
+                changes.append((logged.armed, logged.fault))
+    where = [i for i, (armed, text) in enumerate(changes) if not armed and text == fault]
+    assert where, f"the fault {fault!r} is not in the log: {changes}"
+    assert any(armed for armed, _ in changes[where[-1] :]), f"no re-arm after {fault!r}"
+
+    figures = {
+        "restart_s": new_at - killed_at,
+        "listening_s": listening_at - killed_at,
+        "all_alive_s": alive_at - killed_at,
+        "trip_s": tripped_at - killed_at,
+        "ticks_to_zero": zero_tick - last_command,
+        "rearmed_after_alive_s": rearmed_at - alive_at,
+    }
+    row = {
+        "what": f"kill -9 of the router (secure profile) during inverted balance "
+        f"(pendulab up, lockstep at {RATE_HZ:.0f} Hz)",
+        "how_often": "1",
+        "outcome": f"0 V latched ({fault}); zeroing kept; the log has gaps only while "
+        "the router was gone",
+        "safe_state": f"0 V at the motors {zero_tick - last_command} ticks after the last "
+        f"command, detectable after {detectable} (the acquisition's watchdog)",
+        "recovery": f"the launcher restarted it after {figures['restart_s']:.2f} s, listening "
+        f"after {figures['listening_s']:.2f} s; every service reconnected after "
+        f"{figures['all_alive_s']:.2f} s; re-arm",
+        "source": "tests/test_kill_each_service.py",
+    }
+    record("faults-router", [row], figures=figures)
     print(figures)
