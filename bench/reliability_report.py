@@ -5,6 +5,7 @@ Run, after the tests and benches whose figures the table shows::
     deploy/test.sh tests/test_messages_property.py tests/test_envelope_fuzz.py \\
         tests/test_file_errors.py tests/test_fileio.py tests/test_secure_profile.py \\
         tests/test_kill_each_service.py tests/test_network_faults.py tests/test_soak.py \\
+        tests/test_stalled_subscriber.py \\
         tests/test_service_fuzz.py
     .venv/bin/python bench/envelope_fuzz.py --cases 10000
     .venv/bin/python bench/service_fuzz.py --payloads 100000
@@ -35,6 +36,7 @@ DOC = ROOT / "docs" / "reliability.md"
 ORDER = (
     "faults",
     "faults-router",
+    "stalled-subscriber",
     "network-faults-tests",
     "network-faults-bench",
     "soak-tests",

@@ -134,6 +134,7 @@ def main(argv: list[str] | None = None) -> int:
             services=soak.SERVICES,
             extra_config=extra,
             supervisor_extra=supervisor,
+            timing_extra=soak.TIMING_EXTRA,
         ) as rig,
         contextlib.ExitStack() as stack,
     ):

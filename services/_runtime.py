@@ -90,9 +90,14 @@ class Runtime:
 
     def publisher(self, key: str, *, queryable: bool = True) -> Publisher:
         """A numbered publisher on ``key`` that answers queries with its last message."""
+        # By default, in real time a subscriber that falls behind (a starved logger, a
+        # stopped process) must not hold the loop back: its messages are dropped on its
+        # link alone, and the gap shows in its sequence numbers. In lockstep nothing is
+        # dropped: waiting only slows the simulated rig. ([timing] congestion.)
         pub = Publisher(
-            self.session, key, src=self.name, counters=self.counters, queryable=queryable
-        )
+            self.session, key, src=self.name, counters=self.counters, queryable=queryable,
+            droppable=self.cfg.timing.drops_late_subscribers,
+        )  # fmt: skip
         self._entities.append(pub)
         return pub
 

@@ -48,6 +48,10 @@ POLL_PERIOD = 0.02
 #: Samples held between two polls: ten seconds of a 1 kHz rig (about five messages a
 #: tick), so that a slow disk or a busy machine delays the logger instead of losing data.
 BACKLOG_CAPACITY = 50_000
+#: How long Zenoh's thread waits for room in a full backlog when the publishers wait for
+#: late subscribers (``[timing] congestion = "block"``) [s]; Zenoh itself closes a link
+#: blocked for 5 s.
+FULL_WAIT = 2.0
 #: Samples handled between two looks at the flush clock and the other tasks.
 BATCH = 2000
 #: MCAP file size limit is configured in MB of 10**6 bytes.
@@ -61,17 +65,37 @@ class SampleBacklog:
     logger receives every message of the rig, several per tick, and a wake-up costs
     more than writing the message. When full it refuses new samples (the log keeps an
     unbroken stretch) and counts them; the loop moves the count into the health.
+
+    Parameters
+    ----------
+    capacity : int
+        Samples held.
+    wait_when_full : float
+        With the rig's publishers set to wait for late subscribers (``[timing]
+        congestion``, "block"), Zenoh's thread waits up to this long for room before a
+        sample is refused [s]: the wait reaches the publishers, and nothing is lost.
+        0 (publishers that drop): refuse at once; Zenoh's thread never waits here.
     """
 
-    def __init__(self, capacity: int) -> None:
+    def __init__(self, capacity: int, wait_when_full: float = 0.0) -> None:
         self.capacity = capacity
+        self.wait_when_full = wait_when_full
         self._items: collections.deque[tuple[str, bytes, float]] = collections.deque()
         self._overflow_lock = threading.Lock()
         self._overflow = 0
+        self._room = threading.Condition(threading.Lock())
 
     def push(self, key: str, payload: bytes) -> None:
         """Called on a Zenoh thread: keep the sample with its receive time."""
         received = time.monotonic()
+        if len(self._items) >= self.capacity and self.wait_when_full > 0:
+            deadline = received + self.wait_when_full
+            with self._room:
+                while len(self._items) >= self.capacity:
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0:
+                        break
+                    self._room.wait(remaining)
         if len(self._items) >= self.capacity:
             with self._overflow_lock:
                 self._overflow += 1
@@ -84,6 +108,9 @@ class SampleBacklog:
         items = self._items
         while items and len(out) < limit:
             out.append(items.popleft())
+        if out and self.wait_when_full > 0:
+            with self._room:
+                self._room.notify_all()
         return out
 
     @property
@@ -98,19 +125,28 @@ class SampleBacklog:
         return count
 
 
-def leave_realtime_scheduling() -> bool:
-    """Give up a real-time scheduling policy for the calling thread; ``True`` if it had one.
+#: SCHED_FIFO priority of the logger's writing in real time: the lowest there is, below
+#: the loop's services (``_runtime.REALTIME_PRIORITY``), above every ordinary process.
+WRITER_PRIORITY = 1
 
-    In real time the runtime asks SCHED_FIFO for every service. The logger is not in the
-    control loop, and under SCHED_FIFO a batch of writing would keep a core from the
-    services of equal priority that are: its writing thread runs at normal priority
-    instead (Zenoh's threads, created earlier, keep theirs; they only queue samples).
-    Lowering one's own policy needs no privilege.
+
+def lower_realtime_priority(priority: int = WRITER_PRIORITY) -> bool:
+    """Move the calling thread to real-time ``priority``, below the loop's services;
+    ``True`` if it had a real-time policy (and so now has this one).
+
+    In real time the runtime asks SCHED_FIFO for every service. The logger is no part of
+    the control loop: a batch of writing at the loop's priority would keep a core from
+    the services that are, so its writing thread steps down below them, where any of
+    them takes the core back the moment it has work. At normal priority instead, beside
+    four real-time services on two cores, it got 0.04 to 0.15 of a core; at the lowest
+    real-time priority it still comes before the dashboard and a browser, whose work
+    can wait. Zenoh's threads, created earlier, keep the loop's priority: they only
+    queue samples. Lowering one's own priority needs no privilege.
     """
     try:
         if os.sched_getscheduler(0) == os.SCHED_OTHER:
             return False
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except (OSError, AttributeError):  # no such policy calls on this platform
         return False
     return True
@@ -227,8 +263,12 @@ class LoggerService:
 
 async def run(rt: Runtime) -> None:
     """The logger service."""
-    if leave_realtime_scheduling():
-        rt.log.info("writing at normal priority, not real-time: the logger is no part of the loop")
+    if lower_realtime_priority():
+        rt.log.info(
+            "writing at real-time priority %d, below the loop's services: the logger is no "
+            "part of the loop",
+            WRITER_PRIORITY,
+        )
     settings = rt.cfg.logger
     directory = Path(settings.directory)
     if not directory.is_absolute():
@@ -247,7 +287,10 @@ async def run(rt: Runtime) -> None:
         },
     )
     service = LoggerService(rt, recorder)
-    backlog = SampleBacklog(BACKLOG_CAPACITY)
+    backlog = SampleBacklog(
+        BACKLOG_CAPACITY,
+        wait_when_full=0.0 if rt.cfg.timing.drops_late_subscribers else FULL_WAIT,
+    )
     rt.latest(rt.keys.all, backlog.push)
     if settings.autostart:
         service.start()

@@ -70,6 +70,14 @@ class ZenohSettings:
         if self.connect:
             conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+        # Droppable messages (real time, ``[timing] congestion``): a publisher waits at
+        # most 100 us for room on a congested link before the message is given up there
+        # (Zenoh's default, 1 ms per message, let a stopped subscriber slow a 1 kHz
+        # publisher to its period and then behind it), and the real-time queue holds 16
+        # messages rather than 2, so a link whose sender thread is merely late for a
+        # moment on a loaded machine does not drop.
+        conf.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop", "100")
+        conf.insert_json5("transport/link/tx/queue/size/real_time", "16")
         if self.user:
             conf.insert_json5("transport/auth/usrpwd/user", json.dumps(self.user))
             conf.insert_json5("transport/auth/usrpwd/password", json.dumps(self.password))
@@ -198,13 +206,19 @@ class Publisher:
         counters: Counters | None = None,
         queryable: bool = True,
         express: bool = True,
+        droppable: bool = False,
     ) -> None:
         self.key = key
         self._src = src
         self._counters = counters
+        # BLOCK: a put waits until every subscriber's link has room, so nothing is lost
+        # but one slow subscriber holds the publisher back. DROP: the message is given
+        # up on the congested link only (after Zenoh's wait_before_drop), and the other
+        # subscribers still get it.
+        congestion = zenoh.CongestionControl.DROP if droppable else zenoh.CongestionControl.BLOCK
         self._pub = session.declare_publisher(
             key,
-            congestion_control=zenoh.CongestionControl.BLOCK,
+            congestion_control=congestion,
             priority=zenoh.Priority.REAL_TIME,
             express=express,
         )

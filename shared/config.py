@@ -59,6 +59,21 @@ class TimingConfig:
     #: stale [ms]; 0 disables the check. Monotonic clocks are comparable between the
     #: processes of one machine only: set 0 when services run on several machines.
     max_message_age_ms: float = 1000.0
+    #: What a subscriber that cannot keep up (a starved logger, a stopped process) costs.
+    #: ``"drop"``: its own messages; the publishers never wait, and the loss shows as
+    #: sequence gaps. ``"block"``: the rig's time; publishers wait for it (up to Zenoh's
+    #: 5 s before it closes the link), nothing is lost, and the loop misses its ticks
+    #: meanwhile. ``"auto"``: drop in real time, where a waiting publisher would hold
+    #: the rig's outputs (the acquisition's watchdog runs in the thread that publishes),
+    #: block in lockstep, where waiting only slows the simulated rig.
+    congestion: str = "auto"
+
+    @property
+    def drops_late_subscribers(self) -> bool:
+        """Whether publishers give up on a congested link instead of waiting."""
+        if self.congestion == "auto":
+            return self.mode == "realtime"
+        return self.congestion == "drop"
 
 
 @dataclass(frozen=True)
@@ -270,6 +285,11 @@ def _validate(cfg: RigConfig) -> RigConfig:
             raise ConfigError(f"{where}: security.directory must name a directory")
     if cfg.timing.mode not in ("realtime", "lockstep"):
         raise ConfigError(f"{where}: timing.mode must be 'realtime' or 'lockstep'")
+    if cfg.timing.congestion not in ("auto", "drop", "block"):
+        raise ConfigError(
+            f"{where}: timing.congestion must be 'auto', 'drop' or 'block', "
+            f"got {cfg.timing.congestion!r}"
+        )
     if not 1.0 <= cfg.timing.rate_hz <= 20_000.0:
         raise ConfigError(f"{where}: timing.rate_hz must be in [1, 20000]")
     if cfg.supervisor.pendulum_zeroing not in ("rest", "stops"):

@@ -805,13 +805,24 @@ class Supervisor:
         return r is not None and r.tick == self.tick and r.mode == self.mode
 
     def usable_request(self) -> bool:
-        """A request in the present mode at most ``max_request_age`` ticks old is here."""
+        """A request in the present mode at most ``max_request_age`` ticks old, made
+        since the mode was entered, is here.
+
+        A request from before (the same mode left and entered again within a few
+        ticks) was computed for the last time in that mode, not for this one.
+        """
         r = self.request
         return (
             r is not None
             and r.mode == self.mode
+            and r.tick >= self._mode_tick
             and 0 <= self.tick - r.tick <= self.settings.max_request_age
         )
+
+    def _controller_took_the_mode(self) -> bool:
+        """Whether the controller has answered in the present mode since it was entered."""
+        r = self.request
+        return r is not None and r.mode == self.mode and r.tick >= self._mode_tick
 
     def check_timeouts(self, now: float) -> None:
         """Trip on a stale state while moving (call it periodically)."""
@@ -843,8 +854,13 @@ class Supervisor:
             reason = "zeroing" if self.armed else f"fault: {self.fault}"
             return np.clip(u, -self.settings.command_limit, self.settings.command_limit), reason
         if not self.usable_request():
-            if self.tick - self._mode_tick <= self.settings.mode_entry_grace and (
-                self.request is None or self.request.mode != self.mode
+            # The controller learns of a new mode from the status, a few ticks later;
+            # its requests from an earlier stay in the same mode do not count (seen: a
+            # re-arm to idle and back to inverted within three ticks latched "controller
+            # silent" on the last request of the earlier stay).
+            if (
+                self.tick - self._mode_tick <= self.settings.mode_entry_grace
+                and not self._controller_took_the_mode()
             ):
                 return zero, "waiting for the controller to take the mode"
             last = "none" if self.request is None else str(self.request.tick)

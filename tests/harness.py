@@ -99,6 +99,7 @@ def write_config(
     supervisor_extra: str = "",
     rate: float | None = None,
     secure: bool = False,
+    timing_extra: str = "",
 ) -> Path:
     """A deployment configuration for a test run on ``port`` (``rate``: the rig's default).
 
@@ -127,6 +128,7 @@ connect = ["tcp/127.0.0.1:{port}"]
 [timing]
 mode = "{timing}"
 rate_hz = {rate}
+{timing_extra}
 [supervisor]
 zeroing_speed_rpm = 150.0
 {timeouts}
@@ -176,6 +178,7 @@ class RigProcesses:
         self, tmp: Path, *, rig: str = "hbridge", timing: str = "lockstep",
         services: Iterable[str] = CORE, extra_config: str = "", supervisor_extra: str = "",
         rate: float | None = None, secure: bool = False, operators: Iterable[str] = (),
+        timing_extra: str = "",
     ) -> None:  # fmt: skip
         """``secure``: the secure profile. Credentials are generated (with the extra
         ``operators``), a router process (``python -m pendulab.security router``)
@@ -188,6 +191,7 @@ class RigProcesses:
         self.config = write_config(
             tmp, rig=rig, port=self.port, timing=timing, extra=extra_config,
             supervisor_extra=supervisor_extra, rate=rate, secure=secure,
+            timing_extra=timing_extra,
         )  # fmt: skip
         self.keys = RigKeys("test")
         self.services = list(services)

@@ -71,6 +71,15 @@ KIB_PER_MIB = 1024.0
 MAX_HOLES = 10_000
 
 
+#: The soak's ``[timing]`` addition. The default in real time, ``congestion = "drop"``,
+#: spares the loop a subscriber that cannot keep up and loses that subscriber's messages
+#: instead; on two cores at 1 kHz the logger cannot keep up (it trails the rig by seconds),
+#: so the soak, whose question is whether anything is lost between the services and the
+#: file, runs with ``"block"``: nothing is lost, and what that costs the loop is what the
+#: missed ticks report.
+TIMING_EXTRA = 'congestion = "block"'
+
+
 def realtime_config(rate_hz: float, dashboard_port: int, rotate_mb: float) -> tuple[str, str]:
     """The ``extra_config`` and ``supervisor_extra`` of a soak's :class:`RigProcesses`.
 

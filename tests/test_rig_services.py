@@ -9,6 +9,7 @@ machine's load.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from pathlib import Path
 
@@ -70,12 +71,20 @@ def test_soft_limit_stops_a_controller_driving_into_a_wall(tmp_path: Path) -> No
         push = {"u": (-12.0, 12.0)}  # Table 6.4.2: motor 1 back, motor 2 forward = +X
         request_pub = rig.session.declare_publisher(rig.keys.request)
         seq = [0]
+        # A callback may still be running when the subscriber is undeclared: the
+        # publisher is withdrawn under this lock, and no put follows (zenoh-python
+        # refuses to undeclare a publisher another thread is using: "Already borrowed").
+        answering = threading.Lock()
+        withdrawn = [False]
 
         def answer(sample) -> None:  # the "controller": one request per state
             _, state = m.decode(sample.payload.to_bytes(), m.State)
-            seq[0] += 1
-            body = m.Request(tick=state.tick, u=push["u"], mode="simple")
-            request_pub.put(m.encode(body, seq=seq[0], src="rogue"))
+            with answering:
+                if withdrawn[0]:
+                    return
+                seq[0] += 1
+                body = m.Request(tick=state.tick, u=push["u"], mode="simple")
+                request_pub.put(m.encode(body, seq=seq[0], src="rogue"))
 
         sub = rig.session.declare_subscriber(rig.keys.state, answer)
         states = rig.record(rig.keys.state, m.State)
@@ -101,7 +110,9 @@ def test_soft_limit_stops_a_controller_driving_into_a_wall(tmp_path: Path) -> No
             assert time.monotonic() > t0
         finally:
             sub.undeclare()
-            request_pub.undeclare()
+            with answering:
+                withdrawn[0] = True
+                request_pub.undeclare()
 
 
 @pytest.mark.parametrize(

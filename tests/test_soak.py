@@ -6,7 +6,9 @@ rig pre-zeroed and in ``servo`` with a new set-point every 4 s and a tap on the 
 every 8 s (``tests/soak.py``). The dashboard is the one client, without a browser: at
 1 kHz on this two-core machine a browser page takes tens of seconds just to load, which
 ``bench/soak.py --browser`` can afford and a test cannot. The ten-minute soak is
-``bench/soak.py``.
+``bench/soak.py``. Publishers wait for a subscriber that falls behind
+(``congestion = "block"``, :data:`soak.TIMING_EXTRA`): the question is whether anything
+is lost on its way to the file, and what the waiting costs the loop is measured.
 
 Asserted: every service ran throughout; the log has no sequence gap in any (key,
 source) stream of theirs, and every tick the acquisition published (the logger keeps
@@ -64,6 +66,7 @@ def test_a_minute_at_1_khz_loses_no_message_and_leaks_no_memory(tmp_path: Path) 
         services=soak.SERVICES,
         extra_config=extra,
         supervisor_extra=supervisor,
+        timing_extra=soak.TIMING_EXTRA,
     ) as rig:
         # Generous start-up limits: other tests share the two cores.
         rig.start("logger", timeout=180)  # first, so that it hears the acquisition's tick 0

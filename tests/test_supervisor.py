@@ -279,3 +279,27 @@ def test_pendulum_stops_the_wrong_distance_apart_fail_zeroing() -> None:
         if z.done:
             break
     assert "245.0 deg apart" in z.failed
+
+
+def test_a_request_from_an_earlier_stay_in_the_mode_is_not_the_controller_taking_it(
+    zeroed_bench: Bench,
+) -> None:
+    # Idle and back within the request age: the controller's last request of the first
+    # stay (same mode, two ticks old) must neither be used nor end the entry grace.
+    b = zeroed_bench
+    b.sup.rearm()
+    assert b.sup.request_mode("simple")
+    for _ in range(5):
+        b.step(np.array([2.0, -2.0]))
+    last = b.sup.request
+    assert last is not None and last.mode == "simple"
+    assert b.sup.request_mode("idle")
+    b.step(None)
+    assert b.sup.request_mode("simple")
+    for _ in range(4):  # the controller has not heard of the new stay yet
+        u = b.step(None)
+        assert np.all(u == 0) and b.sup.armed, b.sup.fault
+    assert b.sup.request is last  # still the old one: waited for, not used
+    u = b.step(np.array([1.0, 1.0]))
+    np.testing.assert_allclose(u, [1.0, 1.0])
+    b.sup.rearm()
