@@ -630,15 +630,19 @@ def run_soak(
     os.kill(acquisition.pid, signal.SIGSTOP)
     try:
         catch_up = wait_for_quiet_logger(rig) - halted
-        rig.operator("log", m.OperatorLog(action="stop"))
-        rig.wait_for(
-            lambda: (h := rig.health("logger")) is not None and h.info.get("logging") == 0.0,
-            120,
-            "the logger to finish its run",
-        )
-        final.update({name: rig.health(name) for name in services if name != "acquisition"})
     finally:
         os.kill(acquisition.pid, signal.SIGCONT)
+    # What the frozen process still held in its own Zenoh queue (up to 16 messages per
+    # link) goes out only once it runs again: let it, then stop the run. The ticks it
+    # publishes meanwhile come after the ones the log must hold.
+    time.sleep(1.0)
+    rig.operator("log", m.OperatorLog(action="stop"))
+    rig.wait_for(
+        lambda: (h := rig.health("logger")) is not None and h.info.get("logging") == 0.0,
+        120,
+        "the logger to finish its run",
+    )
+    final.update({name: rig.health(name) for name in services if name != "acquisition"})
     return SoakRun(
         seconds=seconds,
         rate_hz=rate_hz,

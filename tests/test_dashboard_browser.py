@@ -151,9 +151,14 @@ def test_operator_zeroes_balances_stops_and_rearms_from_the_browser(
     assert health is not None and 0 < health.tick_rate <= 60, health
     plot = page.locator(".uplot", has_text="Pendulum angle")
     before = plot.screenshot()
-    time.sleep(1.0)
-    after = plot.screenshot()
-    assert before != after, "the pendulum-angle plot did not change in 1 s"
+    # Within a few seconds: this shared machine stalls for up to a second now and then
+    # (seen: the rig and the page both still for 1 s, the acquisition's watchdog tripping).
+    deadline = time.monotonic() + 5.0
+    changed = False
+    while not changed and time.monotonic() < deadline:
+        time.sleep(0.5)
+        changed = plot.screenshot() != before
+    assert changed, "the pendulum-angle plot did not change in 5 s"
     found = wait_text(page, r"theta_p = ([\d.-]+) deg", 5, "the pendulum angle")
     assert abs(float(found.group(1)) - 180.0) < 10.0, "not balanced upright"
     status = rig.status()
