@@ -43,7 +43,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 import reliability  # noqa: E402
 import soak  # noqa: E402
-from harness import CHROMIUM, CHROMIUM_FLAGS, RigProcesses, free_port  # noqa: E402
+from harness import CHROMIUM, CHROMIUM_FLAGS, free_port  # noqa: E402
 
 RATE_HZ = 1000.0
 #: Largest growth of a service's resident memory after the warm-up [MiB]. Over the nine
@@ -95,9 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     tmp = Path(tempfile.mkdtemp(prefix="pendulab-soak-"))
-    soak.write_prezeroed(tmp)
     port = free_port()
-    extra, supervisor = soak.realtime_config(RATE_HZ, port, args.rotate_mb)
     load_before = os.getloadavg()
     loads: list[float] = []
     page: Any = None
@@ -127,15 +125,7 @@ def main(argv: list[str] | None = None) -> int:
         )
 
     with (
-        RigProcesses(
-            tmp,
-            timing="realtime",
-            rate=RATE_HZ,
-            services=soak.SERVICES,
-            extra_config=extra,
-            supervisor_extra=supervisor,
-            timing_extra=soak.TIMING_EXTRA,
-        ) as rig,
+        soak.soak_rig(tmp, RATE_HZ, dashboard_port=port, rotate_mb=args.rotate_mb) as rig,
         contextlib.ExitStack() as stack,
     ):
         rig.start("logger", timeout=300)

@@ -760,7 +760,7 @@ class Launcher:
             if now - self._router_started_at >= policy.stable_after:
                 self._router_failures = 0
             self._router_failures += 1
-            delay = policy.delay(min(self._router_failures, 64))
+            delay = policy.delay(self._router_failures)
             self.say(f"router: died ({describe_exit(code)}); restarting in {delay:.1f} s")
             self._router_restart_at = now + delay
         elif now >= self._router_restart_at:

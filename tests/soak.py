@@ -121,6 +121,25 @@ def realtime_config(rate_hz: float, dashboard_port: int, rotate_mb: float) -> tu
     return extra, supervisor
 
 
+def soak_rig(
+    directory: Path, rate_hz: float, *, dashboard_port: int, rotate_mb: float
+) -> RigProcesses:
+    """The soak's rig, not started yet: pre-zeroed (:func:`write_prezeroed`), in real time
+    at ``rate_hz`` with :func:`realtime_config`'s limits and :data:`TIMING_EXTRA`, running
+    :data:`SERVICES`."""
+    write_prezeroed(directory)
+    extra, supervisor = realtime_config(rate_hz, dashboard_port, rotate_mb)
+    return RigProcesses(
+        directory,
+        timing="realtime",
+        rate=rate_hz,
+        services=SERVICES,
+        extra_config=extra,
+        supervisor_extra=supervisor,
+        timing_extra=TIMING_EXTRA,
+    )
+
+
 def write_prezeroed(directory: Path) -> None:
     """A supervisor state file as zeroing leaves it, for a rig powered up at its centre
     with the pendulum hanging (``harness.prezeroed``)."""

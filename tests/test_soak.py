@@ -26,7 +26,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import soak
-from harness import RigProcesses, free_port
+from harness import free_port
 from reliability import record
 
 RATE_HZ = 1000.0
@@ -55,19 +55,9 @@ ROTATE_MB = 5.0
 
 
 def test_a_minute_at_1_khz_loses_no_message_and_leaks_no_memory(tmp_path: Path) -> None:
-    soak.write_prezeroed(tmp_path)
     # Real time on this shared machine: 1 s watchdogs, a 1 s state timeout and a late
     # request held for half a second of ticks (see soak.realtime_config for the why).
-    extra, supervisor = soak.realtime_config(RATE_HZ, free_port(), ROTATE_MB)
-    with RigProcesses(
-        tmp_path,
-        timing="realtime",
-        rate=RATE_HZ,
-        services=soak.SERVICES,
-        extra_config=extra,
-        supervisor_extra=supervisor,
-        timing_extra=soak.TIMING_EXTRA,
-    ) as rig:
+    with soak.soak_rig(tmp_path, RATE_HZ, dashboard_port=free_port(), rotate_mb=ROTATE_MB) as rig:
         # Generous start-up limits: other tests share the two cores.
         rig.start("logger", timeout=180)  # first, so that it hears the acquisition's tick 0
         rig.start("acquisition", "estimator", "supervisor", "controller", timeout=180)
