@@ -15,15 +15,17 @@ in this one. Per rig it prints:
   fraction of commands late (not applied at the tick after the one they answered),
   with the backend's own counts of late frames, skipped frames and sequence gaps.
 * ``host CPU``: this process's CPU per step of the serial backend (thread time: the
-  framing, the decoding, the mapping; waiting excluded), against the emulated backend's
+  framing, the decoding, the mapping; waiting excluded), in lockstep, with the compiled
+  receive path (``C``, the backend's default when its library builds) and with the
+  Python one, in alternated runs against the same device, and the emulated backend's
   step in the same run (the plant and the sensors, in process): the cost of the link
   for the host, and what the host no longer computes.
 * ``receive path``: the host's work per SENSOR frame, apart from the system calls and
-  the link: COBS and CRC and the layout (``decode``), the counts unwrapped to 64 bits
-  (``unwrap``), and the frame made the acquisition's ``Sensors`` (``map``), on frames in
-  the connected device's own layout (its encoders, sub-samples and outputs, the counts
-  moving a few counts a sample as a joint in motion does); the fastest of seven runs
-  of 2000 frames, in microseconds.
+  the link: COBS and CRC and the layout (``decode``, by the compiled receive path and by
+  the Python one), the counts unwrapped to 64 bits (``unwrap``), and the frame made the
+  acquisition's ``Sensors`` (``map``), on frames in the connected device's own layout
+  (its encoders, sub-samples and outputs, the counts moving a few counts a sample as a
+  joint in motion does); the fastest of seven runs of 2000 frames, in microseconds.
 """
 
 from __future__ import annotations
@@ -77,16 +79,18 @@ class Device:
         self.proc.wait(timeout=10)
 
 
-def host(rig: str, port: str) -> SerialBackend:
+def host(rig: str, port: str, decoder: str = "auto") -> SerialBackend:
     period, limit, _ = RIGS[rig]
-    return SerialBackend(port, rig, control_period=period, command_limit=limit)
+    return SerialBackend(port, rig, control_period=period, command_limit=limit, decoder=decoder)
 
 
-def link_round_trip(rig: str, folder: Path, ticks: int) -> tuple[list[float], list[float]]:
+def link_round_trip(
+    rig: str, folder: Path, ticks: int, decoder: str = "auto"
+) -> tuple[list[float], list[float]]:
     """Lockstep: wall time and host CPU time per step [s]."""
     dev = Device(rig, "lockstep", folder)
     try:
-        be = host(rig, str(dev.link))
+        be = host(rig, str(dev.link), decoder)
         command = RIGS[rig][2]
         be.step(command(0))
         wall, cpu = [], []
@@ -144,6 +148,7 @@ def receive_path(rig: str, folder: Path, frames: int = 2000) -> dict[str, float]
     """The host's CPU per SENSOR frame by stage [s] (fastest of seven runs)."""
     import random
 
+    from pendulab.devices.c_core import CSensorDecoder
     from pendulab.devices.protocol import SensorFrame, decode_frame, encode_frame
 
     dev = Device(rig, "lockstep", folder)
@@ -167,14 +172,17 @@ def receive_path(rig: str, folder: Path, frames: int = 2000) -> dict[str, float]
                 adc=(0,) * len(caps.adcs), applied=(0,) * len(caps.outputs),
             )  # fmt: skip
             chunks.append(encode_frame(frame)[1:-1])
-        best = {"decode": math.inf, "unwrap": math.inf, "map": math.inf}
+        compiled = CSensorDecoder()
+        best = {"decode": math.inf, "decode_py": math.inf, "unwrap": math.inf, "map": math.inf}
         for _ in range(7):
             be._reset_link()  # no frame before: each run unwraps from the same start
             be.caps = caps
             spent = dict.fromkeys(best, 0)
             for start in range(0, frames, 200):  # the backend queues 256 frames at most
+                tp = time.thread_time_ns()
+                [decode_frame(chunk) for chunk in chunks[start : start + 200]]
                 t0 = time.thread_time_ns()
-                decoded = [decode_frame(chunk) for chunk in chunks[start : start + 200]]
+                decoded = [compiled(chunk) for chunk in chunks[start : start + 200]]
                 t1 = time.thread_time_ns()
                 for frame in decoded:
                     be._on_sensor(frame, 0.0)  # type: ignore[arg-type]
@@ -184,7 +192,10 @@ def receive_path(rig: str, folder: Path, frames: int = 2000) -> dict[str, float]
                 for reading in readings:
                     be._sensors(reading)
                 t3 = time.thread_time_ns()
-                for stage, ns in (("decode", t1 - t0), ("unwrap", t2 - t1), ("map", t3 - t2)):
+                stages = ("decode_py", t0 - tp), ("decode", t1 - t0), ("unwrap", t2 - t1), (
+                    "map", t3 - t2,
+                )  # fmt: skip
+                for stage, ns in stages:
                     spent[stage] += ns
             for stage, ns in spent.items():
                 best[stage] = min(best[stage], ns * 1e-9 / frames)
@@ -229,14 +240,21 @@ def main() -> int:
     print(
         f"{'rig':8} {'rate':>7} | {'link p50':>8} {'p99':>7} | {'confirm p50':>11} {'p99':>7} "
         f"{'late':>6} {'late fr.':>8} {'skipped':>7} {'gaps':>4} {'bad':>4} | "
-        f"{'host CPU':>8} {'emulated':>8}"
+        f"{'host CPU C':>10} {'Python':>8} {'emulated':>8}"
     )
     paths = {}
     with tempfile.TemporaryDirectory(prefix="pendulab-bench-") as tmp:
         folder = Path(tmp)
         for rig in ("furuta", "hbridge"):
             paths[rig] = receive_path(rig, folder)
-            wall, cpu = link_round_trip(rig, folder, args.ticks)
+            # Alternated, so that both decoders see the same minutes of this machine.
+            cpu_by = {"c": [], "python": []}
+            wall: list[float] = []
+            for decoder in ("c", "python", "c", "python"):
+                w, c = link_round_trip(rig, folder, max(1, args.ticks // 2), decoder)
+                cpu_by[decoder] += c
+                if decoder == "c":
+                    wall += w
             rt = confirm(rig, folder, args.seconds)
             emu = emulated_cost(rig, args.ticks)
             rate = 1.0 / RIGS[rig][0]
@@ -245,20 +263,27 @@ def main() -> int:
                 f"{rig:8} {rate:5.0f}Hz | {p50:6.3f}ms {p99:5.3f}ms"
                 f" | {1e3 * rt['p50']:9.3f}ms {1e3 * rt['p99']:5.3f}ms {100 * rt['late']:5.2f}%"
                 f" {rt['late_frames']:8.0f} {rt['skipped']:7.0f} {rt['gaps']:4.0f}"
-                f" {rt['errors']:4.0f} | {1e6 * statistics.median(cpu):6.1f}us"
+                f" {rt['errors']:4.0f} | {1e6 * statistics.median(cpu_by['c']):8.1f}us"
+                f" {1e6 * statistics.median(cpu_by['python']):6.1f}us"
                 f" {1e6 * statistics.median(emu):6.1f}us"
             )
     print(
         "link: lockstep step = one round trip; confirm: real time, COMMAND to the SENSOR "
         "frame reporting it applied; late: commands that missed the next tick; host CPU: "
-        "median per step, serial backend vs emulated backend"
+        "median per step, serial backend (compiled receive path, Python one) vs emulated "
+        "backend"
     )
-    print(f"receive path per SENSOR frame [us] | {'decode':>7} {'unwrap':>7} {'map':>7} {'sum':>7}")
+    print(
+        f"receive path per SENSOR frame [us] | {'decode C':>8} {'unwrap':>7} {'map':>7} "
+        f"{'sum':>7} | {'decode Python':>13} {'sum':>7}"
+    )
     for rig, stages in paths.items():
         us = {k: 1e6 * v for k, v in stages.items()}
+        rest = us["unwrap"] + us["map"]
         print(
-            f"{rig:8} {1.0 / RIGS[rig][0]:5.0f}Hz {'':>18} | {us['decode']:7.1f} "
-            f"{us['unwrap']:7.1f} {us['map']:7.1f} {sum(us.values()):7.1f}"
+            f"{rig:8} {1.0 / RIGS[rig][0]:5.0f}Hz {'':>18} | {us['decode']:8.1f} "
+            f"{us['unwrap']:7.1f} {us['map']:7.1f} {us['decode'] + rest:7.1f} | "
+            f"{us['decode_py']:13.1f} {us['decode_py'] + rest:7.1f}"
         )
     return 0
 

@@ -368,8 +368,9 @@ def open_serial_backend(rt: Runtime) -> SerialBackend:
                 backend.fault or f"device {backend.port} is gone: it did not take the re-arm"
             )
     rt.log.info(
-        "serial backend: %s at %s, %d baud, its watchdog %d ms%s",
+        "serial backend: %s at %s, %d baud, its watchdog %d ms, %s receive path%s",
         describe(caps), backend.port, acq.baud, backend.watchdog_ms,
+        "compiled" if backend.decoder == "c" else "Python (no C core library here)",
         f" ({backend.fault})" if backend.fault else "",
     )  # fmt: skip
     return backend

@@ -139,9 +139,11 @@ def test_lockstep_furuta_reads_as_the_emulated_backend(link: Path) -> None:
         be.close()
 
 
-def test_lockstep_hbridge_reads_as_the_emulated_backend(link: Path) -> None:
+@pytest.mark.parametrize("decoder", ["c", "python"])
+def test_lockstep_hbridge_reads_as_the_emulated_backend(link: Path, decoder: str) -> None:
     """Three encoders at 20 kHz, switches, volts in 1 mV steps; the estimator's state,
-    speeds from the sub-samples included, agrees too.
+    speeds from the sub-samples included, agrees too; through the compiled receive path
+    and through the Python one.
 
     The sample times agree to 1e-15 s, not to the bit (the emulator adds up its periods,
     the device multiplies its tick count); the hybrid speed estimator's window table
@@ -157,7 +159,8 @@ def test_lockstep_hbridge_reads_as_the_emulated_backend(link: Path) -> None:
     emulated = HBridgeBackend(HBridgeRig(emu, HBridgeGeometry()), epoch=1)
     est_a, est_b = HBridgeStateStep(p.r_w1), HBridgeStateStep(p.r_w1)
     with DeviceEmulator("hbridge", link=link, settings=settings).start():
-        be = hbridge_host(str(link), watchdog_ms=1000.0)  # not the watchdog's test
+        be = hbridge_host(str(link), watchdog_ms=1000.0, decoder=decoder)  # not the watchdog's test
+        assert be.decoder == decoder and be.counters["compiled_decoder"] == (decoder == "c")
         switches = set()
         for k in range(600):
             u = np.array([6.0 * math.sin(k / 40), 0.0 if k < 150 else -20.0])
@@ -173,6 +176,15 @@ def test_lockstep_hbridge_reads_as_the_emulated_backend(link: Path) -> None:
         assert {(0.0, 0.0), (0.0, 1.0), (1.0, 1.0)} <= switches
         assert len({row[-1] for row in b.counts}) == 3  # all three encoders moved apart
         be.close()
+
+
+def test_the_compiled_receive_path_is_the_default_where_it_builds(link: Path) -> None:
+    with DeviceEmulator("furuta", link=link, mode="lockstep").start():
+        be = furuta_host(str(link))
+        assert be.decoder == "c"  # gcc and make are here: the library builds
+        be.close()
+        with pytest.raises(ValueError, match="decoder 'fast' is not one of"):
+            furuta_host(str(link), decoder="fast")
 
 
 def test_device_watchdog_in_real_time_latches_until_rearm(link: Path) -> None:

@@ -430,6 +430,41 @@ def test_c_stream_decoder_matches_python_on_damaged_streams(seed: int) -> None:
     assert one.counters == py.counters
 
 
+@pytest.mark.parametrize("seed", [4, 5])
+def test_the_compiled_receive_path_gives_pythons_frames_and_counts(seed: int) -> None:
+    """``CSensorDecoder`` (``host/pl_link.c``), the serial backend's decode: on every
+    frame type, at every delta width and counter wrap, and on damaged streams, the same
+    frames (the delta width too) and the same counters as the Python decoder."""
+    decode = c_core.CSensorDecoder()
+    sensors = 0
+    for f in FRAMES:
+        chunk = encode_frame(f)[1:-1]
+        got, want = decode(chunk), decode_frame(chunk)
+        assert got == want and type(got) is type(want), f
+        if isinstance(got, SensorFrame):
+            sensors += 1
+            assert got.delta_bits == want.delta_bits  # type: ignore[union-attr]
+            assert type(got.state) is WatchdogState and type(got.estop) is bool
+    assert sensors > 50
+    # A counter that wraps inside the tick, at the narrow widths too.
+    near = (1 << 31) - 40
+    wrapping = SensorFrame(
+        seq=9, t_us=9000, cmd_tick=8,
+        counts=(tuple(((near + 7 * j + (1 << 31)) % (1 << 32)) - (1 << 31) for j in range(20)),),
+        applied=(5,),
+    )  # fmt: skip
+    chunk = encode_frame(wrapping)[1:-1]
+    assert decode(chunk) == decode_frame(chunk) == wrapping
+    # Damaged streams: each bad chunk is the Python decoder's, counted by the same kind.
+    rng = random.Random(seed)
+    stream, _ = _damaged_stream(rng, 400)
+    py, fast = FrameDecoder(), FrameDecoder(decode=decode)
+    got_py = [f for piece in _splits(stream, rng, 300) for f in py.feed(piece)]
+    got_fast = [f for piece in _splits(stream, rng, 300) for f in fast.feed(piece)]
+    assert got_fast == got_py and fast.counters == py.counters
+    assert fast.counters["crc_errors"] > 10
+
+
 def test_flipped_bits_are_counted_and_the_next_frame_resyncs() -> None:
     rng = random.Random(5)
     c, py = c_core.CFrameDecoder(), FrameDecoder()

@@ -37,8 +37,8 @@ host: $(BUILD)/libpendulab_fw.so $(BUILD)/fw_selftest
 $(BUILD):
 	mkdir -p $@
 
-$(BUILD)/libpendulab_fw.so: $(CORE) host/pl_host.c $(CORE_H) | $(BUILD)
-	$(HOST_CC) $(HOST_CFLAGS) -shared -o $@ $(CORE) host/pl_host.c
+$(BUILD)/libpendulab_fw.so: $(CORE) host/pl_host.c host/pl_link.c $(CORE_H) | $(BUILD)
+	$(HOST_CC) $(HOST_CFLAGS) -shared -o $@ $(CORE) host/pl_host.c host/pl_link.c
 
 $(BUILD)/fw_selftest: $(CORE) host/fw_selftest.c $(CORE_H) | $(BUILD)
 	$(HOST_CC) $(HOST_CFLAGS) -o $@ $(CORE) host/fw_selftest.c

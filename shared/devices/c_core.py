@@ -10,7 +10,10 @@ STM32F103 layer. ``make host`` builds the core for this machine as
   of the protocol (``DeviceEmulator(..., core="c")``, ``python -m
   pendulab.devices.device --core c``) with the Python plant behind its board interface;
 * :func:`encode_frame`, :func:`decode_chunk` and :class:`CFrameDecoder`: the C framing
-  and layouts as Python frames, to hold the two implementations to each other.
+  and layouts as Python frames, to hold the two implementations to each other;
+* :class:`CSensorDecoder`: the host's receive path in C (``host/pl_link.c``), a SENSOR
+  chunk to its frame in one call, which the serial backend uses when the library is
+  there.
 
 The library is found at ``$PENDULAB_FW_LIB`` when set, else in the repository's
 ``deploy/firmware/build/``, and built there with ``make host`` when it is missing or
@@ -27,6 +30,7 @@ import fcntl
 import functools
 import os
 import shutil
+import struct
 import subprocess
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -57,6 +61,7 @@ from pendulab.devices.protocol import (
     StatusCode,
     WatchdogState,
 )
+from pendulab.devices.protocol import decode_frame as protocol_decode_frame
 
 if TYPE_CHECKING:
     from pendulab.devices.device import Board
@@ -264,6 +269,8 @@ def _declare(lib: ctypes.CDLL) -> None:
         "pl_host_info_get": (None, [vp, p(PlHostInfo)]),
         "pl_host_out": (p(_U8), [vp, p(_U32), p(_U32), p(p(_U32))]),
         "pl_host_clear": (None, [vp]),
+        "pl_link_fields": (_U32, []),
+        "pl_link_sensor": (ctypes.c_int, [ctypes.c_char_p, sz, vp, vp, sz]),
     }
     for name, (restype, argtypes) in sig.items():
         fn = getattr(lib, name)
@@ -603,6 +610,65 @@ class CFrameDecoder:
     def counters(self) -> dict[str, int]:
         """:data:`~pendulab.devices.protocol.DECODER_COUNTERS` by name."""
         return {name: getattr(self._counters, name) for name in DECODER_COUNTERS}
+
+
+class CSensorDecoder:
+    """The serial backend's receive path in C (``host/pl_link.c``): a chunk of a SENSOR
+    frame to its :class:`~pendulab.devices.protocol.SensorFrame` in one call.
+
+    Called as :func:`pendulab.devices.protocol.decode_frame` is (the ``decode`` of a
+    :class:`~pendulab.devices.protocol.FrameDecoder`) and giving equal frames. Only a
+    good SENSOR chunk is decoded in C; any other frame, and any bad chunk, goes to the
+    Python decoder, whose :class:`~pendulab.devices.protocol.ProtocolError` names what is
+    wrong (so the counters and the words are the same either way).
+    """
+
+    def __init__(self) -> None:
+        lib = load()
+        self._call = lib.pl_link_sensor
+        n_fields = lib.pl_link_fields()
+        if n_fields != _LINK_HEAD + MAX_ADCS + MAX_OUTPUTS:
+            raise CCoreUnavailableError(
+                f"the C core's receive path has {n_fields} fields, this module reads "
+                f"{_LINK_HEAD + MAX_ADCS + MAX_OUTPUTS}: rebuild it with make -C "
+                f"{FIRMWARE_DIR} host"
+            )
+        self._fields = (ctypes.c_int64 * n_fields)()
+        self._head = struct.Struct(f"<{n_fields}q")
+        self._capacity = MAX_ENCODERS * MAX_SUB_SAMPLES
+        self._counts = (_I32 * self._capacity)()
+        # Read through byte views made once (a view of a ctypes array per call costs
+        # about as much as the C call), the rows cut by slices made once per layout.
+        self._fields_view = memoryview(self._fields).cast("B")
+        self._counts_view = memoryview(self._counts).cast("B")
+        self._layouts: dict[tuple[int, int], tuple[struct.Struct, tuple[slice, ...]]] = {}
+
+    def __call__(self, chunk: bytes) -> Frame:
+        if self._call(chunk, len(chunk), self._fields, self._counts, self._capacity):
+            return protocol_decode_frame(chunk)  # not a good SENSOR: the words of Python's
+        f = self._head.unpack_from(self._fields_view)
+        n_enc, n_sub, n_adc, n_out = f[6], f[7], f[8], f[9]
+        counts: tuple[tuple[int, ...], ...] = ()
+        if n_enc and n_sub:
+            layout = self._layouts.get((n_enc, n_sub))
+            if layout is None:
+                total = n_enc * n_sub
+                layout = self._layouts[n_enc, n_sub] = (
+                    struct.Struct(f"<{total}i"),
+                    tuple(slice(i, i + n_sub) for i in range(0, total, n_sub)),
+                )
+            rows, cuts = layout
+            counts = tuple(map(rows.unpack_from(self._counts_view).__getitem__, cuts))
+        applied = _LINK_HEAD + MAX_ADCS
+        return SensorFrame(
+            f[0], f[1], f[2], _WATCHDOG_STATES[f[3]], bool(f[4]), f[5], counts,
+            f[_LINK_HEAD : _LINK_HEAD + n_adc], f[applied : applied + n_out], f[10],
+        )  # fmt: skip
+
+
+#: The header fields of pl_link_sensor before the ADC codes and the outputs.
+_LINK_HEAD = 11
+_WATCHDOG_STATES = tuple(WatchdogState)
 
 
 # ---------------------------------------------------------------------------- the device

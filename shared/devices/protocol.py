@@ -28,6 +28,7 @@ import binascii
 import itertools
 import math
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import IntEnum
 from itertools import accumulate
@@ -854,10 +855,17 @@ class FrameDecoder:
     ----------
     max_encoded : int
         Longest chunk taken for a frame [bytes].
+    decode : callable, optional
+        A chunk to its frame, raising :class:`ProtocolError` as :func:`decode_frame`
+        does (which it is by default): the serial backend passes the compiled one,
+        :class:`pendulab.devices.c_core.CSensorDecoder`.
     """
 
-    def __init__(self, max_encoded: int = MAX_ENCODED) -> None:
+    def __init__(
+        self, max_encoded: int = MAX_ENCODED, decode: Callable[[bytes], Frame] | None = None
+    ) -> None:
         self.max_encoded = max_encoded
+        self._decode = decode or decode_frame
         self.counters: dict[str, int] = dict.fromkeys(DECODER_COUNTERS, 0)
         self._buf = bytearray()
         self._skipping = False  # inside an oversize run: drop up to the next delimiter
@@ -903,7 +911,7 @@ class FrameDecoder:
             c["oversize"] += 1
         else:
             try:
-                frame = decode_frame(chunk)
+                frame = self._decode(chunk)
             except ProtocolError as exc:
                 c[_KIND_COUNTER[exc.kind]] += 1
             else:

@@ -29,6 +29,7 @@ import os
 import secrets
 import select
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -57,6 +58,8 @@ from pendulab.sensing.estimation import FurutaStateEstimator, HBridgeStateEstima
 from pendulab.wire.messages import Sensors
 
 _U32 = 0xFFFF_FFFF
+#: Bytes asked for per read: some hundred frames of the largest layout.
+_READ_SIZE = 65536
 #: Default line rate. A USB CDC board ignores it; on a UART the budget of
 #: ``docs/hardware.md`` says which rates carry which rig.
 DEFAULT_BAUD = 921_600
@@ -192,6 +195,22 @@ def check_capabilities(caps: Capabilities, needs: RigNeeds, watchdog_ms: int) ->
     return out
 
 
+def _sensor_decoder(choice: str) -> tuple[str, Callable[[bytes], Frame] | None]:
+    """The decoder asked for: its name, and the ``decode`` of a FrameDecoder."""
+    if choice not in ("auto", "c", "python"):
+        raise ValueError(f"decoder {choice!r} is not one of 'auto', 'c', 'python'")
+    if choice == "python":
+        return "python", None
+    from pendulab.devices.c_core import CCoreUnavailableError, CSensorDecoder
+
+    try:
+        return "c", CSensorDecoder()
+    except CCoreUnavailableError:
+        if choice == "c":
+            raise
+        return "python", None
+
+
 def _wrap32(v: int) -> int:
     return ((v + 0x8000_0000) & _U32) - 0x8000_0000
 
@@ -255,6 +274,12 @@ class SerialBackend:
         How often a vanished device's path is tried again [s].
     arm : bool
         Send REARM at the first connect (a re-connect always waits for :meth:`rearm`).
+    decoder : {"auto", "c", "python"}
+        Who decodes the SENSOR frames: the compiled receive path
+        (:class:`~pendulab.devices.c_core.CSensorDecoder`, the firmware's own parser),
+        the Python one, or the compiled one when its library loads or can be built here
+        (``make``, ``gcc``), else Python (``"auto"``). The frames are the same; the
+        compiled one costs the host less of each tick. :attr:`decoder` says which.
 
     Raises
     ------
@@ -277,6 +302,7 @@ class SerialBackend:
         connect_timeout: float = 2.0,
         poll_interval: float = 0.2,
         arm: bool = True,
+        decoder: str = "auto",
     ) -> None:
         self.port = port
         self.rig = rig
@@ -298,7 +324,9 @@ class SerialBackend:
         #: The device watchdog's state in the last frame received.
         self.device_state: WatchdogState | None = None
         self._ser: serial.Serial | None = None
-        self._decoder = FrameDecoder()
+        #: Which receive path decodes the frames: "c" or "python".
+        self.decoder, decode = _sensor_decoder(decoder)
+        self._decoder = FrameDecoder(decode=decode)
         self._counts = dict.fromkeys(BACKEND_COUNTERS, 0)
         self._seq = 0  # the host's frame counter (COMMAND and REARM)
         self._tick = -1  # the last Sensors.tick returned
@@ -320,9 +348,13 @@ class SerialBackend:
 
     @property
     def counters(self) -> dict[str, int]:
-        """Link health: the decoder's counts (bad bytes by kind, resyncs) and the
-        backend's (:data:`BACKEND_COUNTERS`)."""
-        return {**self._decoder.counters, **self._counts}
+        """Link health: the decoder's counts (bad bytes by kind, resyncs), the
+        backend's (:data:`BACKEND_COUNTERS`), and ``compiled_decoder`` (1 when the
+        compiled receive path decodes the frames)."""
+        return {
+            **self._decoder.counters, **self._counts,
+            "compiled_decoder": int(self.decoder == "c"),
+        }  # fmt: skip
 
     @property
     def paces_itself(self) -> bool:
@@ -473,12 +505,21 @@ class SerialBackend:
         if ser is None:
             return False
         try:
-            ready, _, _ = select.select([ser.fileno()], [], [], max(0.0, timeout))
+            fd = ser.fd
+            ready, _, _ = select.select([fd], [], [], max(0.0, timeout))
             if not ready:
                 return False
-            data = ser.read(max(1, ser.in_waiting))
-        except (serial.SerialException, OSError, ValueError, TypeError) as exc:
+            # On the descriptor, non-blocking, all that is there: pyserial's read would
+            # ask for the count first and wait in a select of its own (two system calls
+            # and about 15 us a tick more).
+            data = os.read(fd, _READ_SIZE)
+        except BlockingIOError:
+            return False
+        except (OSError, ValueError, TypeError) as exc:
             self._lost(f"read failed: {exc}")
+            return False
+        if not data:  # readable and nothing there: the other side hung up
+            self._lost("read failed: readable but no data (the other side hung up)")
             return False
         now = time.monotonic()
         for frame in self._decoder.feed(data):
