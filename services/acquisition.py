@@ -754,9 +754,12 @@ class Loop:
             waiting_since = now  # the newest readings are answered: nobody is silent
         else:
             waiting_since = self.actuator.unanswered_since(tick, received)
+        # At rest: this command is 0 V and so are the outputs (the last one applied was
+        # 0 V), so a stale one changes nothing (the watchdog's second clock).
+        at_rest = not self.holding and command == self._zero_command
         if self.watchdog.check(
             now, waiting_since=waiting_since, received_at=received,
-            answers_sent_at=answers_sent, applied_at=applied_at,
+            answers_sent_at=answers_sent, applied_at=applied_at, at_rest=at_rest,
         ):  # fmt: skip
             # The ticks go in the log: when the network is gone, nobody else can see them.
             self.rt.log.warning(
@@ -878,6 +881,7 @@ class Loop:
         info["watchdog_tripped"] = float(self.tripped)
         info["overruns"] = float(self.overruns)
         info["late_commands"] = float(self.actuator.latency.late)
+        info["stale_at_rest_ticks"] = float(self.watchdog.stale_at_rest_ticks)
         info["sim_time"] = float(self.backend.sim_time or 0.0)
         info["tick"] = float(sensors.tick)
         return sensors

@@ -40,6 +40,29 @@ def test_a_command_answering_readings_stale_at_its_arrival_trips() -> None:
     assert dog.reason == "the actuator command answers readings 500 ms old"
 
 
+def test_a_stale_0_v_command_at_rest_passes_and_is_counted() -> None:
+    # The chain stopped for 0.5 s at rest: its 0 V command, with 0 V on the outputs,
+    # changes nothing, and the rig stays armed.
+    stale = {"waiting_since": 1.501, "received_at": 1.5005, "answers_sent_at": 1.000}
+    dog = CommandWatchdog(TIMEOUT_S)
+    assert not dog.check(1.501, **stale, applied_at=math.inf, at_rest=True)
+    assert not dog.tripped and dog.stale_at_rest_ticks == 1
+    # Not at rest (the command would move a motor, or take one off a held command): the
+    # same staleness trips.
+    assert dog.check(1.502, **stale, applied_at=math.inf, at_rest=False)
+    assert dog.reason == "the actuator command answers readings 500 ms old"
+    # A fresh command at rest is no stale one: nothing counted.
+    fresh = CommandWatchdog(TIMEOUT_S)
+    assert not fresh.check(1.001, waiting_since=1.001, received_at=1.0004,
+                           answers_sent_at=1.000, at_rest=True)  # fmt: skip
+    assert fresh.stale_at_rest_ticks == 0
+    # At rest, silence is still a fault: a supervisor gone is what the operator must see.
+    silent = CommandWatchdog(TIMEOUT_S)
+    assert silent.check(1.030, waiting_since=1.001, received_at=1.0004,
+                        answers_sent_at=1.000, at_rest=True)  # fmt: skip
+    assert silent.reason == "no actuator command for 29 ms"
+
+
 def test_outputs_held_through_a_stall_of_the_plant_step_trip_a_host_paced_loop() -> None:
     # The process stopped for 0.5 s while the plant was being stepped (the command of
     # tick 6 on the motors since 1.000 s): the readings went out at 1.5004 s when it ran

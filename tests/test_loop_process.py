@@ -12,6 +12,7 @@ runs again the motors are at 0 V within three ticks, latched until a re-arm.
 from __future__ import annotations
 
 import math
+import random
 import signal
 import time
 from collections import Counter
@@ -140,6 +141,39 @@ def test_a_stopped_loop_process_resumes_at_0_v_latched(tmp_path: Path) -> None:
         assert rig.status().mode == "idle"
         time.sleep(0.3)
         assert all(s.applied == (0.0, 0.0) for s in sensors.since(time.monotonic() - 0.2))
+
+
+def test_stalls_of_the_loop_process_at_rest_latch_nothing(tmp_path: Path) -> None:
+    """At rest (idle: 0 V commanded, 0 V on the outputs) a stall of the loop's process
+    pushes nothing, wherever it lands: in the plant's step, between two ticks, or in the
+    middle of the chain, whose 0 V command then answers readings older than the watchdog
+    time. The rig stays armed through a dozen of them; such a command is counted
+    (``stale_at_rest_ticks``), not latched. (A stop that lands mid-chain, about one in
+    five, latched the rig before.)"""
+    extra = prezeroed(tmp_path, (0.0, 0.0), 185.0, held=True)
+    with RigProcesses(
+        tmp_path, extra_config=extra, timing="realtime", processes=LAYOUTS["loop-process"]
+    ) as rig:
+        rig.start()
+        rig.wait_for(lambda: rig.status() is not None, 30, "supervisor status")
+        rig.operator("rearm", m.OperatorRearm())
+        rig.wait_for(lambda: rig.status().armed, 10, "re-armed")
+        actuators = rig.record(rig.keys.actuator, m.Actuator)
+        loop = rig.procs["loop"]
+        rng = random.Random(11)
+        for _ in range(12):
+            loop.send_signal(signal.SIGSTOP)
+            time.sleep(rng.uniform(0.03, 0.15))  # 1.5 to 7.5 watchdog periods
+            loop.send_signal(signal.SIGCONT)
+            time.sleep(rng.uniform(0.05, 0.2))
+        time.sleep(0.5)
+        status = rig.status()
+        assert status is not None and status.armed and status.mode == "idle", status
+        assert not status.fault, status
+        health = rig.health("acquisition")
+        assert health is not None and health.info["watchdog_tripped"] == 0.0, health.info
+        print("stale 0 V commands passed at rest:", health.info["stale_at_rest_ticks"])
+        assert all(a.u == (0.0, 0.0) for a in actuators.since(0))
 
 
 def test_a_clean_restart_resumes_the_rig_zeroed_and_armed_a_kill_does_not(

@@ -14,7 +14,10 @@ clocks blames one part of the loop, and any of them trips it:
   were on their way delivers them when it runs again, each stage stamping its arrival
   afresh, and only the age of the readings at the command's arrival tells that it was
   computed from a rig state half a second old. Applying it would push the motors on a
-  stale picture;
+  stale picture. A stale 0 V command while 0 V is on the outputs pushes nothing: the
+  rig at rest, it passes (counted in ``stale_at_rest_ticks``), and the next command is
+  judged on its own, so a stall of the chain at rest latches nothing while a stale
+  command that would move a motor, or take one off a held command, still trips;
 * *outputs held* (the loop itself, when this host's clock paces it): the command now
   on the motors was applied more than ``timeout_s`` ago. A stall of the loop's own
   process gives it, while the plant was being stepped or between two ticks: the chain
@@ -49,6 +52,8 @@ class CommandWatchdog:
     timeout_s: float
     tripped: bool = False
     reason: str = ""
+    #: Ticks at which a stale 0 V command passed with the rig at rest.
+    stale_at_rest_ticks: int = 0
 
     def check(
         self,
@@ -58,6 +63,7 @@ class CommandWatchdog:
         received_at: float,
         answers_sent_at: float,
         applied_at: float | None = None,
+        at_rest: bool = False,
     ) -> bool:
         """Judge the latest command before it is applied; True exactly when the
         watchdog trips now.
@@ -68,18 +74,21 @@ class CommandWatchdog:
         arrived and ``answers_sent_at`` when the readings it answers were published (its
         arrival when unknown). ``applied_at`` is when the command now on the motors was
         applied: ``math.inf`` when that is 0 V, ``None`` when the loop is not paced by
-        this host's clock (and the check is not made).
+        this host's clock (and the check is not made). ``at_rest`` says that the latest
+        command is 0 V and so are the outputs now: a stale command then changes nothing.
         """
         if self.tripped:
             return False
         if (silent_s := now - waiting_since) > self.timeout_s:
             self.reason = f"no actuator command for {1e3 * silent_s:.0f} ms"
-        elif (age_s := received_at - answers_sent_at) > self.timeout_s:
+        elif (age_s := received_at - answers_sent_at) > self.timeout_s and not at_rest:
             self.reason = f"the actuator command answers readings {1e3 * age_s:.0f} ms old"
         elif applied_at is not None and (held_s := now - applied_at) > self.timeout_s:
             held_ms = 1e3 * held_s
             self.reason = f"the outputs held one command for {held_ms:.0f} ms (the loop stalled)"
         else:
+            if age_s > self.timeout_s:
+                self.stale_at_rest_ticks += 1
             return False
         self.tripped = True
         return True
