@@ -58,6 +58,18 @@ def _iterate(paths: dict, rig: str, out: Path, *extra: str) -> dict:
     return json.loads((out / "result.json").read_text(encoding="utf-8"))
 
 
+def _furuta_pair(
+    directory: Path, effects: tuple[str, str], seed: int
+) -> tuple[dict, dict, list[str], dict]:
+    """A Furuta run with two effects hidden, diagnosed with ``--iterate`` (three passes
+    at most): the files, the JSON, the effects the passes named, the final effects by
+    name."""
+    paths = _truth_files(directory, "pair", "furuta", effects, seed=seed)
+    doc = _iterate(paths, "furuta", directory, "--max-passes", "3")
+    final = {e["effect"]: e for e in doc["final"]["effects"]}
+    return paths, doc, [p["effect"] for p in doc["passes"]], final
+
+
 def test_arm_friction_and_a_delay_are_both_named_then_none(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -117,26 +129,41 @@ def test_arm_friction_and_a_delay_are_both_named_then_none(
     assert doc["passes"][2]["candidates"], "the last pass fitted candidates"
 
 
+def test_a_friction_that_an_earlier_delay_absorbed_is_named_when_fitted_with_it(
+    tmp_path: Path,
+) -> None:
+    # Seed 136 (the accuracy benchmark's tuning run 36): the first pass's delay, fitted
+    # alone, comes out 32 % short with the gain lowered; in the second pass, fitted
+    # with that delay held, a 111-count dead band explained the rest better than the
+    # friction did (dBIC -656 against -445), and the run was named delay + dead band.
+    # Each of the second pass's best candidates is now refitted with the delay.
+    F_c, tau = 0.02, 0.02
+    effects = (
+        f"coulomb_friction:location=arm,F_c={F_c}",
+        f"actuation_delay:location=amplifier,tau={tau}",
+    )
+    _, doc, named, final = _furuta_pair(tmp_path, effects, seed=136)
+    assert named == ["actuation_delay", "coulomb_friction", "none"], named
+    assert final["coulomb_friction"]["parameters"]["F_c"] == pytest.approx(F_c, rel=0.2)
+    assert final["actuation_delay"]["parameters"]["tau"] == pytest.approx(tau, rel=0.2)
+    # The second pass names the friction, at the arm.
+    second = doc["passes"][1]
+    assert second["effect"] == "coulomb_friction" and second["location"] == "arm"
+    assert all(r["holds"] for r in doc["final"]["rechecks"])
+
+
 def test_a_dead_band_and_a_heavier_arm_are_both_named(tmp_path: Path) -> None:
     # The arm's inertia 26 % above the file's J0, and a dead band. Seed 107 (the
     # accuracy benchmark's run 7); on seed 4 the second pass finds the inertia on the
     # fitting part but not on the held-out part and says none (docs/diagnose.md).
     d, delta = 350.0, 1e-3
-    paths = _truth_files(
-        tmp_path,
-        "deadband-inertia",
-        "furuta",
-        (
-            f"input_deadband:location=amplifier,d={d}",
-            f"inertia_mismatch:location=arm,delta={delta}",
-        ),
-        seed=107,
+    effects = (
+        f"input_deadband:location=amplifier,d={d}",
+        f"inertia_mismatch:location=arm,delta={delta}",
     )
-    doc = _iterate(paths, "furuta", tmp_path, "--max-passes", "3")
-    named = [p["effect"] for p in doc["passes"]]
+    paths, doc, named, final = _furuta_pair(tmp_path, effects, seed=107)
     assert sorted(named[:2]) == ["inertia_mismatch", "input_deadband"], named
     assert named[2:] in (["none"], []), named
-    final = {e["effect"]: e for e in doc["final"]["effects"]}
     assert final["input_deadband"]["parameters"]["d"] == pytest.approx(d, rel=0.2)
     # The inertia as the total the joint sees: the file's J0 plus the change.
     J0 = params.load(paths["params"]).J0

@@ -248,6 +248,27 @@ def fit_moved(
     }
 
 
+def held_out(
+    model: AugmentedModel, prep: Prepared, zero: float, reference: dict[str, float]
+) -> tuple[float, float, float]:
+    """The held-out residual energy of ``model``, the share of the reference model's it
+    removes, and how many times the held-out noise energy that is."""
+    hold = residuals(model, prep, "holdout", zero).ravel()
+    hold_rss = float(np.sum(hold * hold))
+    gain = 1.0 - hold_rss / reference["heldout_rss"] if reference["heldout_rss"] > 0 else 0.0
+    return hold_rss, gain, (reference["heldout_rss"] - hold_rss) / reference["noise_energy"]
+
+
+def confirms(delta_bic: float, gain: float, removed: float, settings: Settings) -> bool:
+    """The tests a candidate passes to be named: the evidence on the fitting part, the
+    share of the held-out residual it removes, and the noise margin."""
+    return (
+        delta_bic < -settings.evidence
+        and gain >= settings.min_heldout_gain
+        and removed > settings.noise_factor
+    )
+
+
 def fit_candidate(
     effect: type[Effect],
     location: str,
@@ -342,16 +363,9 @@ def fit_candidate(
     # model's score does its zero: the difference in k is the parameters added.
     rss, n, k = float(np.sum(r * r)), r.size, len(coding.names) + 1
     aic, bic = _information(rss, n, k)
-    hold = residuals(fitted, prep, "holdout", zero).ravel()
-    hold_rss = float(np.sum(hold * hold))
-    gain = 1.0 - hold_rss / reference["heldout_rss"] if reference["heldout_rss"] > 0 else 0.0
-    removed = (reference["heldout_rss"] - hold_rss) / reference["noise_energy"]
+    hold_rss, gain, removed = held_out(fitted, prep, zero, reference)
     delta = bic - reference["bic"]
-    confirmed = (
-        delta < -settings.evidence
-        and gain >= settings.min_heldout_gain
-        and removed > settings.noise_factor
-    )
+    confirmed = confirms(delta, gain, removed, settings)
     # With nominal parameters fitted too, the effect itself must earn its place: the
     # same evidence and held-out gain against the model with only those parameters
     # moved (else an inertia "found" with delta ~ 0 would win on a viscous error by

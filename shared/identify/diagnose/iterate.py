@@ -19,7 +19,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from pendulab.identify.diagnose.candidates import _Coding, moved_json
+from pendulab.identify.diagnose.candidates import (
+    Candidate,
+    _Coding,
+    confirms,
+    held_out,
+    moved_json,
+)
 from pendulab.identify.diagnose.data import (
     MAX_ZERO,
     ZERO_UNIT,
@@ -29,6 +35,7 @@ from pendulab.identify.diagnose.data import (
     fit_zero,
     residuals,
     simulate_free,
+    simulate_windows,
 )
 from pendulab.identify.diagnose.result import Diagnosis, _by_channel, diagnose, jsonable, nrmse
 from pendulab.logs.runs import Run
@@ -37,6 +44,10 @@ from pendulab.sensing.augmented import AugmentedModel, Effect
 
 #: Passes ``--iterate`` runs at most when not told (``--max-passes``).
 DEFAULT_MAX_PASSES = 4
+#: In a pass after the first, this many of the best candidates by BIC (and the pass's
+#: own winner) are refitted together with the effects found before them and scored
+#: again; the pass's winner is chosen among them (:func:`fitted_together`).
+JOINT_CONTENDERS = 4
 
 
 @dataclass(frozen=True)
@@ -289,6 +300,90 @@ def refit_jointly(
     return refitted
 
 
+def _rescored(c: Candidate, d: Diagnosis, nominal: AugmentedModel, settings: Settings) -> Candidate:
+    """``c`` refitted with the effects found before it (:func:`refit_jointly`) and
+    scored again against the pass's reference, with the same tests as in the pass."""
+    prep, ref = d.prep, d.reference
+    model = c.model or d.nominal.with_effect(c.effect)
+    joint = refit_jointly(model, nominal, prep, settings)
+    zero = fit_zero(joint, prep, settings)
+    r = residuals(joint, prep, "train", zero).ravel()
+    rss, n = float(r @ r), r.size
+    # The same penalty as in the pass: the earlier effects' parameters were paid for
+    # in their own passes, and this only lets them settle with the new one.
+    fit_term = c.n * math.log(max(c.rss, 1e-300) / c.n)
+    base = n * math.log(max(rss, 1e-300) / n)
+    aic, bic = base + (c.aic - fit_term), base + (c.bic - fit_term)
+    hold_rss, gain, removed = held_out(joint, prep, zero, ref)
+    delta = bic - ref["bic"]
+    # It must still earn its place beyond the nominal parameters it moves, as in the pass.
+    confirmed = confirms(delta, gain, removed, settings) and (
+        math.isnan(c.moved_delta_bic) or c.moved_delta_bic < -settings.evidence
+    )
+    moved = {
+        f.name: (float(getattr(d.nominal.params, f.name)), float(getattr(joint.params, f.name)))
+        for f in dataclasses.fields(joint.params)
+        if getattr(joint.params, f.name) != getattr(d.nominal.params, f.name)
+    }
+    return dataclasses.replace(
+        c, effect=joint.effects[-1], rss=rss, n=n, aic=aic, bic=bic, delta_bic=delta,
+        heldout_rss=hold_rss, heldout_gain=gain, heldout_removed_over_noise=removed,
+        confirmed=confirmed, zero=zero, moved=moved, model=joint,
+    )  # fmt: skip
+
+
+def fitted_together(d: Diagnosis, nominal: AugmentedModel, settings: Settings) -> Diagnosis:
+    """A later pass with its best candidates refitted together with the effects found
+    before them; the winner is the best of those that still pass the pass's tests.
+
+    A pass fits each candidate with the earlier effects held at what they were fitted
+    to without it. An effect found first absorbs part of one not yet named: a delay
+    fitted alone to a run with a delay and arm friction came out 30-45 % short with the
+    gain lowered, and in the next pass the friction then removed only 22 % of the
+    held-out residual (under the 30 % asked: not named), or a dead band in its place
+    fitted the rest better. Refitted with the delay, the friction explains what the
+    short delay left. Each of the :data:`JOINT_CONTENDERS` best candidates by BIC (and
+    the pass's winner) is refitted so (:func:`refit_jointly`: the effects, the nominal
+    parameters they trade off against, the zero) and scored again against the same
+    reference (the model of the pass before), with the same evidence, held-out gain
+    and noise margin. Of those that pass, the one that leaves the least held-out
+    residual wins (the part no candidate was fitted to: once fitted together, the
+    contenders' in-sample fits are close, and a dead band in a friction's place won
+    on BIC by 56 while removing 33 % of the held-out residual against the friction's
+    39 %), and its jointly fitted model is the pass's model.
+    """
+    ranked = sorted(
+        (c for c in d.candidates if c.delta_bic < -settings.evidence), key=lambda c: c.bic
+    )
+    contenders = ranked[:JOINT_CONTENDERS]
+    if d.winner is not None and d.winner not in contenders:
+        contenders.append(d.winner)
+    if not contenders:
+        return d
+    rescored = {id(c): _rescored(c, d, nominal, settings) for c in contenders}
+    candidates = sorted((rescored.get(id(c), c) for c in d.candidates), key=lambda c: c.bic)
+    held = [rescored[id(c)] for c in contenders if rescored[id(c)].confirmed]
+    # Each passed the in-sample evidence; fitted together, their in-sample fits are
+    # close, and the held-out part (not fitted) tells them apart.
+    winner = min(held, key=lambda c: c.heldout_rss) if held else None
+    if winner is None:
+        return dataclasses.replace(d, candidates=candidates, winner=None, augmented=d.nominal,
+                                   fit_after=d.fit_before, sim_after=d.sim_before,
+                                   windowed_fit_after=d.windowed_fit_before)  # fmt: skip
+    augmented = winner.model
+    assert augmented is not None
+    prep = d.prep
+    names = prep.run.measured_names
+    sim_after = simulate_free(augmented, prep, winner.zero)
+    windowed, covered = simulate_windows(augmented, prep, "all", winner.zero)
+    cov = prep.valid & covered[:, None]
+    return dataclasses.replace(
+        d, candidates=candidates, winner=winner, augmented=augmented, sim_after=sim_after,
+        fit_after=_by_channel(names, fit_percent(prep.y, sim_after, prep.valid)),
+        windowed_fit_after=_by_channel(names, fit_percent(prep.y, windowed, cov)),
+    )  # fmt: skip
+
+
 def recheck(
     model: AugmentedModel,
     nominal: AugmentedModel,
@@ -378,6 +473,8 @@ def diagnose_iteratively(
             progress=progress,
             also=also,
         )
+        if number > 1:
+            d = fitted_together(d, nominal, settings)
         passes.append(d)
         if d.winner is None:
             stopped = "none"
@@ -436,6 +533,7 @@ __all__ = [
     "Iteration",
     "Recheck",
     "diagnose_iteratively",
+    "fitted_together",
     "jsonable",
     "recheck",
     "refit_jointly",
