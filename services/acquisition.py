@@ -724,7 +724,10 @@ class Loop:
             port, getattr(caps, "boot_id", "?"), self.detail,
         )  # fmt: skip
         if self.tripped:
-            self.rt.detail = f"watchdog tripped: {self.watchdog.reason}; device back: re-arm"[:200]
+            # The health's detail holds 200 characters: a long port path (a board's
+            # /dev/serial/by-id/... name) shortens the reason, never the instruction.
+            back = "; device back: re-arm"
+            self.rt.detail = f"watchdog tripped: {self.watchdog.reason}"[: 200 - len(back)] + back
 
     def _trip(self, reason: str, tick: int | None = None) -> None:
         """Latch 0 V for ``reason`` (the watchdog's own or the backend's)."""

@@ -504,12 +504,16 @@ def test_a_killed_acquisition_leaves_the_board_at_0_within_its_watchdog(
 
 
 def test_an_unplugged_board_latches_0_v_in_words_and_a_new_one_balances_again(
-    tmp_path: Path, link: Path, boards: list[Board]
+    tmp_path: Path, boards: list[Board]
 ) -> None:
     """The board vanishes during balance (its pseudo-terminal closed): 0 V, the fault
     in words in the acquisition's health and log, the supervisor latched. A board
     plugged in at the same path is found by the backend by itself; zeroed again (new
-    encoder counts), re-armed, it balances again."""
+    encoder counts), re-armed, it balances again. At a long path, as a board's
+    /dev/serial/by-id/... name is: the health's 200-character detail must still end
+    with what to do (seen in CI: a test folder's longer path cut it off)."""
+    link = tmp_path / "by-id" / "usb-STMicroelectronics_STM32_VCP_6D8E3B6A5050.tty"
+    link.parent.mkdir()
     boards.append(first := Board("furuta", link, start_angle_deg=180.0, held=True))
     extra = f"[acquisition]\n{serial_keys(link)}"
     with RigProcesses(tmp_path, rig="furuta", extra_config=extra, processes=LOOP_PROCESS) as rig:

@@ -519,7 +519,7 @@ class SerialBackend:
             self._lost(f"read failed: {exc}")
             return False
         if not data:  # readable and nothing there: the other side hung up
-            self._lost("read failed: readable but no data (the other side hung up)")
+            self._lost("read failed: end of file (the other side hung up)")
             return False
         now = time.monotonic()
         for frame in self._decoder.feed(data):
