@@ -45,6 +45,7 @@ from pendulab.devices.protocol import (
     MAX_SUB_SAMPLES,
     PROTOCOL_VERSION,
     UNITS,
+    WATCHDOG_STATES,
     AdcInfo,
     Capabilities,
     Command,
@@ -661,14 +662,13 @@ class CSensorDecoder:
             counts = tuple(map(rows.unpack_from(self._counts_view).__getitem__, cuts))
         applied = _LINK_HEAD + MAX_ADCS
         return SensorFrame(
-            f[0], f[1], f[2], _WATCHDOG_STATES[f[3]], bool(f[4]), f[5], counts,
+            f[0], f[1], f[2], WATCHDOG_STATES[f[3]], bool(f[4]), f[5], counts,
             f[_LINK_HEAD : _LINK_HEAD + n_adc], f[applied : applied + n_out], f[10],
         )  # fmt: skip
 
 
 #: The header fields of pl_link_sensor before the ADC codes and the outputs.
 _LINK_HEAD = 11
-_WATCHDOG_STATES = tuple(WatchdogState)
 
 
 # ---------------------------------------------------------------------------- the device

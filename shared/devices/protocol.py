@@ -81,7 +81,8 @@ class WatchdogState(IntEnum):
     TRIPPED = 2  # no valid command for watchdog_ms, or the e-stop: outputs 0, latched
 
 
-_WATCHDOG_STATES = tuple(WatchdogState)  # by value
+#: The watchdog states by value (indexing it costs a tenth of the enum's call).
+WATCHDOG_STATES = tuple(WatchdogState)
 
 
 class StatusCode(IntEnum):
@@ -413,7 +414,7 @@ def _unstate(byte: int, where: str) -> tuple[WatchdogState, bool]:
     bits = byte & 0x03
     if bits > WatchdogState.TRIPPED:
         raise ProtocolError("layout", f"{where}: watchdog state {bits} is not one of 0-2")
-    return _WATCHDOG_STATES[bits], bool(byte & _STATE_ESTOP)  # the enum's call: 2 us
+    return WATCHDOG_STATES[bits], bool(byte & _STATE_ESTOP)  # the enum's call: 2 us
 
 
 def _delta_width(lo: int, hi: int) -> int:

@@ -356,7 +356,7 @@ def fitted_together(d: Diagnosis, nominal: AugmentedModel, settings: Settings) -
         (c for c in d.candidates if c.delta_bic < -settings.evidence), key=lambda c: c.bic
     )
     contenders = ranked[:JOINT_CONTENDERS]
-    if d.winner is not None and d.winner not in contenders:
+    if d.winner is not None and all(c is not d.winner for c in contenders):
         contenders.append(d.winner)
     if not contenders:
         return d
