@@ -205,6 +205,9 @@ directory = "{directory / "runs"}"
 #: The stall watch's real-time priority: above the rig's processes (``REALTIME_PRIORITY``
 #: of ``pendulab.services._runtime``, 10), so that only the machine can keep it waiting.
 STALL_WATCH_PRIORITY = 20
+#: The faults a stall of the loop's process gives (the supervisor's and the acquisition's
+#: words): what a stall of the whole machine latches too.
+STALL_FAULTS = ("state stale", "outputs held", "no actuator command", "answers readings")
 
 
 class HostStalls:
@@ -248,6 +251,21 @@ class HostStalls:
     def longest_since(self, t0: float) -> float:
         """The longest stall that ended after ``t0`` [s] (0 when none)."""
         return max((late for t, late in self.stalls if t >= t0), default=0.0)
+
+    def excuses(self, status: m.Status | None, t0: float) -> float:
+        """The stall since ``t0`` [s] that explains ``status``'s latch, else 0.
+
+        Only a latch with a stall's words (:data:`STALL_FAULTS`), after this watch itself
+        saw the machine stand still longer than its threshold at its real-time priority:
+        the rig latched as it must, and a test of the operator's journey may re-arm once.
+        """
+        stalled = self.longest_since(t0)
+        if (
+            status is None or status.armed or not self.reliable or stalled <= self.threshold_s
+            or not any(words in status.fault for words in STALL_FAULTS)
+        ):  # fmt: skip
+            return 0.0
+        return stalled
 
 
 @dataclass

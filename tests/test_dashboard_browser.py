@@ -19,11 +19,11 @@ import contextlib
 import math
 import re
 import time
-from collections.abc import Iterator
-from typing import Any
+from collections.abc import Callable, Iterator
+from typing import Any, TypeVar
 
 import pytest
-from harness import LAYOUTS, ROOT, RigProcesses, chromium_page, free_port
+from harness import LAYOUTS, ROOT, HostStalls, RigProcesses, chromium_page, free_port
 from pendulab.wire import messages as m
 
 #: Real time: run alone, after the parallel part of the suite (deploy/test.sh).
@@ -123,6 +123,81 @@ def press(page: Any, label: str, shows: str, timeout: float, what: str) -> re.Ma
     return found
 
 
+T = TypeVar("T")
+
+
+def once_more_after_a_machine_stall(
+    rig: RigProcesses, page: Any, stalls: HostStalls, phase: Callable[[], T]
+) -> T:
+    """Run ``phase``; if it failed because the machine itself stood still longer than the
+    watchdogs and the rig latched (as it must), re-arm as an operator would and run it
+    once more. Any other failure, or a second one, fails the test."""
+    started = time.monotonic()
+    try:
+        return phase()
+    except AssertionError:
+        status = rig.status()
+        if not (stalled := stalls.excuses(status, started)):
+            raise
+    assert status is not None
+    print(f"the machine stalled {1e3 * stalled:.0f} ms: {status.fault}; re-armed")
+    press(page, "Re-arm", r"Mode:\s*idle · armed", 10, "re-armed and idle")
+    return phase()
+
+
+def zero_the_rig(rig: RigProcesses, page: Any, stalls: HostStalls) -> None:
+    """Zero: the supervisor drives to the four limit switches and centres the carriage."""
+
+    def phase() -> re.Match[str]:
+        press(page, "Zero", r"Mode:\s*zeroing", 20, "zeroing to start")
+        found = wait_text(
+            page, r"Axis lengths:\s*X ([\d.]+) mm, Y ([\d.]+) mm|Fault:\s*[^\n]+", 150,
+            "axis lengths",
+        )  # fmt: skip
+        assert found.group(1) is not None, f"latched while zeroing: {found.group(0)}"
+        return found
+
+    found = once_more_after_a_machine_stall(rig, page, stalls, phase)
+    assert float(found.group(1)) == pytest.approx(500.0, rel=0.01)  # the emulated travel
+    assert float(found.group(2)) == pytest.approx(400.0, rel=0.01)
+    wait_text(page, r"Position:\s*X [+-][\d.]+ mm", 10, "the live X/Y position")
+    page.screenshot(path=str(SHOTS / "02-zeroed.png"))
+
+
+def balance_inverted(rig: RigProcesses, page: Any, stalls: HostStalls) -> None:
+    """Inverted: lift the pendulum, switch the mode on, let go; the plot moves."""
+
+    def phase() -> None:
+        click(page, "Lift upright and hold")
+        wait_text(page, r"theta_p = 1[78]\d\.\d deg", 10, "the pendulum upright")
+        press(page, "Inverted pendulum", r"Mode:\s*inverted · armed", 20, "inverted mode")
+        click(page, "Release")
+        time.sleep(3.0)
+        click(page, "Tap the pendulum")
+        # The dashboard changes the page at most once per frame, and its frames are paced
+        # at 50 per second whatever the tick rate (its health's tick rate).
+        health = rig.health("dashboard")
+        assert health is not None and 0 < health.tick_rate <= 60, health
+        plot = page.locator(".uplot", has_text="Pendulum angle")
+        before = plot.screenshot()
+        # Within a few seconds: this shared machine stalls for up to a second now and then
+        # (seen: the rig and the page both still for 1 s, the acquisition's watchdog
+        # tripping).
+        deadline = time.monotonic() + 5.0
+        changed = False
+        while not changed and time.monotonic() < deadline:
+            time.sleep(0.5)
+            changed = plot.screenshot() != before
+        assert changed, "the pendulum-angle plot did not change in 5 s"
+        found = wait_text(page, r"theta_p = ([\d.-]+) deg", 5, "the pendulum angle")
+        assert abs(float(found.group(1)) - 180.0) < 10.0, "not balanced upright"
+        status = rig.status()
+        assert status is not None and status.mode == "inverted" and status.armed, status
+
+    once_more_after_a_machine_stall(rig, page, stalls, phase)
+    page.screenshot(path=str(SHOTS / "03-inverted.png"), full_page=True)
+
+
 def test_operator_zeroes_balances_stops_and_rearms_from_the_browser(
     rig: RigProcesses, page: Any
 ) -> None:
@@ -151,40 +226,9 @@ def test_operator_zeroes_balances_stops_and_rearms_from_the_browser(
     rig.wait_for(lambda: rig.status().zeroing_speed_rpm == 150.0, 10, "150 rpm at the supervisor")
     rig.wait_for(lambda: "lose accuracy" not in panel_text(page), 10, "the warning gone")
 
-    # Zero: the supervisor drives to the four limit switches and centres the carriage.
-    press(page, "Zero", r"Mode:\s*zeroing", 20, "zeroing to start")
-    found = wait_text(page, r"Axis lengths:\s*X ([\d.]+) mm, Y ([\d.]+) mm", 150, "axis lengths")
-    assert float(found.group(1)) == pytest.approx(500.0, rel=0.01)  # the emulated travel
-    assert float(found.group(2)) == pytest.approx(400.0, rel=0.01)
-    wait_text(page, r"Position:\s*X [+-][\d.]+ mm", 10, "the live X/Y position")
-    page.screenshot(path=str(SHOTS / "02-zeroed.png"))
-
-    # Inverted: lift the pendulum, switch the mode on, let go; the plot moves.
-    click(page, "Lift upright and hold")
-    wait_text(page, r"theta_p = 1[78]\d\.\d deg", 10, "the pendulum upright")
-    press(page, "Inverted pendulum", r"Mode:\s*inverted · armed", 20, "inverted mode")
-    click(page, "Release")
-    time.sleep(3.0)
-    click(page, "Tap the pendulum")
-    # The dashboard changes the page at most once per frame, and its frames are paced at
-    # 50 per second whatever the tick rate (its health's tick rate).
-    health = rig.health("dashboard")
-    assert health is not None and 0 < health.tick_rate <= 60, health
-    plot = page.locator(".uplot", has_text="Pendulum angle")
-    before = plot.screenshot()
-    # Within a few seconds: this shared machine stalls for up to a second now and then
-    # (seen: the rig and the page both still for 1 s, the acquisition's watchdog tripping).
-    deadline = time.monotonic() + 5.0
-    changed = False
-    while not changed and time.monotonic() < deadline:
-        time.sleep(0.5)
-        changed = plot.screenshot() != before
-    assert changed, "the pendulum-angle plot did not change in 5 s"
-    found = wait_text(page, r"theta_p = ([\d.-]+) deg", 5, "the pendulum angle")
-    assert abs(float(found.group(1)) - 180.0) < 10.0, "not balanced upright"
-    status = rig.status()
-    assert status is not None and status.mode == "inverted" and status.armed, status
-    page.screenshot(path=str(SHOTS / "03-inverted.png"), full_page=True)
+    with HostStalls() as stalls:
+        zero_the_rig(rig, page, stalls)
+        balance_inverted(rig, page, stalls)
 
     # E-stop: both supervised voltages at 0 V, the fault in words; nothing moves.
     press(page, "EMERGENCY STOP", r"Supervised:\s*\+0\.00, \+0\.00 V", 10, "0 V supervised")

@@ -28,11 +28,6 @@ def furuta(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RigProcesses]:
         yield processes
 
 
-#: The faults a stall of the loop's process gives (the supervisor's and the acquisition's
-#: words): what a stall of the whole machine latches too.
-STALL_FAULTS = ("state stale", "outputs held", "no actuator command", "answers readings")
-
-
 def swing_up(furuta: RigProcesses, tab: object) -> m.Status | None:
     """Press Swing up and wait for the pendulum upright, on the rig and on the page."""
     press(tab, "Swing up", r"Mode:\s*swingup · armed", 20, "swing-up mode")
@@ -57,11 +52,7 @@ def test_furuta_swings_up_from_the_browser_at_200_hz(furuta: RigProcesses) -> No
         wait_text(tab, r"Zeroed", 20, "the arm zeroed")
         started = time.monotonic()
         status = swing_up(furuta, tab)
-        stalled = stalls.longest_since(started)
-        if (
-            status is not None and not status.armed and stalls.reliable and stalled > 0.015
-            and any(words in status.fault for words in STALL_FAULTS)
-        ):  # fmt: skip
+        if stalled := stalls.excuses(status, started):
             # The machine itself stopped for longer than the watchdogs (seen in CI: 34 ms,
             # the loop's process at a real-time priority with it): the rig latched, as it
             # must. What this test checks is the operator's journey: re-arm and again.
