@@ -12,13 +12,16 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 import truthsim
 from pendulab.identify.diagnose import (
     diagnose,
     nrmse,
+    potentiometer_path,
     summary_text,
     write_augmented,
     write_report,
@@ -28,6 +31,7 @@ from pendulab.logs.runs import Run, load_run
 from pendulab.plant import params
 from pendulab.plant.params import ParameterWarning
 from pendulab.sensing import augmented as augment
+from truthsim import sensors
 from truthsim.writer import write
 
 #: Seed 000 Table 4.5.1: the pendulum's mass and length, and the J_p the thesis prints
@@ -160,3 +164,45 @@ def test_a_nominal_truth_run_gives_none(rig: str, tmp_path: Path) -> None:
     assert d.effect == "none", best
     assert d.moved == {} and d.as_json()["nominal_parameters"] == {}
     assert d.augmented is d.nominal
+
+
+def test_the_potentiometer_path_restores_whole_turns_and_drops_the_blind_zone() -> None:
+    # A pendulum that whirls over its top (through the blind zone at -90 degrees each
+    # turn), then swings and turns back inside the zone, at 200 Hz; the readings by the
+    # truth simulator's potentiometer, unwrapped as the run-file format has them.
+    t = np.arange(0.0, 8.0, 0.005)
+    pot = sensors.Potentiometer(np.random.default_rng(11))
+    whirl = -8.0 * t  # five turns in 4 s
+    # From there a swing whose lower turning point is the zone's centre.
+    top = -32.0
+    amplitude = math.remainder(top - pot.blind_zone_centre, 2 * math.pi)
+    swing = top - amplitude * np.sin(2.0 * math.pi * 0.7 * (t - 4.0))
+    beta = np.where(t < 4.0, whirl, swing)
+    readings = np.unwrap(pot.read(beta))
+    off = np.remainder(beta - pot.blind_zone_centre + math.pi, 2 * math.pi) - math.pi
+    in_zone = np.abs(off) < math.radians(10.0)
+    assert in_zone[:800].sum() > 30 and in_zone[800:].sum() > 30
+    # The plain unwrap is off by whole turns after the zone: what the repair is for.
+    assert np.max(np.abs(readings - beta)) > 3.0
+    path, real = potentiometer_path(readings)
+    assert not real[in_zone].any()
+    clear = np.abs(off) > math.radians(20.0)
+    assert real[clear].mean() > 0.99
+    # Every real reading on the pendulum's path, the turns included (noise 0.2 degrees).
+    assert np.max(np.abs(path[real] - beta[real])) < math.radians(1.5)
+
+
+def test_a_gain_nonlinearity_whose_pendulum_crosses_the_blind_zone_is_named(
+    tmp_path: Path,
+) -> None:
+    # Seed 2014 of bench/diagnose_accuracy.py's gain non-linearity case: in the held-out
+    # part the pendulum turns back inside the blind zone, and the unwrapped record gains
+    # a turn there. Read as it comes, every candidate (the true one too) left 97 % of the
+    # held-out residual and the run came out "none".
+    run, params_file, _ = _truth_run(
+        tmp_path, "gain", "furuta", ("gain_nonlinearity:location=amplifier,k=1.0",), seed=2014
+    )
+    d = diagnose(run, params.load(params_file))
+    assert d.effect == "gain_nonlinearity", summary_text(d)
+    assert d.winner is not None and d.winner.effect.values["k"] == pytest.approx(1.0, rel=0.2)
+    assert nrmse(d.fit_after) <= 0.5 * nrmse(d.fit_before)

@@ -144,6 +144,72 @@ def _savgol(y: np.ndarray, dt: float, deriv: int) -> np.ndarray:
     return savgol_filter(y, span, 3, deriv=deriv, delta=dt, axis=0, mode="interp")
 
 
+#: Largest change of a potentiometer reading between samples that is still the
+#: pendulum's own motion [rad] (60 rad/s at 200 Hz).
+POT_MAX_STEP = 0.3
+#: Fewest consecutive mutually consistent readings that count as the pendulum's path:
+#: a random blind-zone reading lands within POT_MAX_STEP of the one before with odds
+#: of about 1 in 10, so four such steps in a row by chance are about 1 in 10^4.
+POT_MIN_RUN = 5
+
+
+def potentiometer_path(beta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The Furuta pendulum's path from its potentiometer readings, and which are real.
+
+    In the potentiometer's blind zone the reading is random over the whole turn (seed
+    001 sec. 4.1), so most such readings do not even look like the zone, and a record
+    unwrapped across it (the run-file format's ``beta``) can gain or lose a whole turn
+    there. The pendulum's own readings change by less than :data:`POT_MAX_STEP` from one
+    sample to the next, modulo a turn; a random one rarely does. So the path is made of
+    the runs of at least :data:`POT_MIN_RUN` readings outside the zone (with a margin)
+    that do, each unwrapped within
+    itself and then moved by the whole turns that bring its first reading nearest the
+    last one before the gap (the pendulum moves less than half a turn while it crosses
+    or turns back inside a 20 degree zone). Readings outside those runs are not real;
+    they are replaced by the straight line between their neighbours (for the smoothing)
+    and marked so.
+
+    Returns
+    -------
+    path : numpy.ndarray
+        The angle [rad], in the reading's frame, continuous.
+    real : numpy.ndarray of bool
+        Which readings are the pendulum's own.
+    """
+    from pendulab.sensing.encoders import Potentiometer
+
+    beta = np.asarray(beta, dtype=float)
+    pot = Potentiometer()
+    half = 0.5 * math.radians(pot.blind_zone_deg + 10.0)  # the zone and 5 degrees each side
+    off = np.remainder(beta - pot.blind_zone_centre + math.pi, 2 * math.pi) - math.pi
+    outside = np.abs(off) > half
+    step = np.remainder(np.diff(beta) + math.pi, 2 * math.pi) - math.pi
+    smooth = (np.abs(step) < POT_MAX_STEP) & outside[:-1] & outside[1:]
+    real = np.zeros(beta.size, dtype=bool)
+    path = beta.copy()
+    k, last = 0, None
+    while k < smooth.size:
+        if not smooth[k]:
+            k += 1
+            continue
+        end = k
+        while end < smooth.size and smooth[end]:
+            end += 1
+        # readings k..end are consistent step by step
+        if end - k + 1 >= POT_MIN_RUN:
+            run = beta[k] + np.concatenate(([0.0], np.cumsum(step[k:end])))
+            if last is not None:
+                run -= 2 * math.pi * round((run[0] - last) / (2 * math.pi))
+            path[k : end + 1] = run
+            real[k : end + 1] = True
+            last = run[-1]
+        k = end + 1
+    if real.any() and not real.all():
+        idx = np.flatnonzero(real)
+        path[~real] = np.interp(np.flatnonzero(~real), idx, path[idx])
+    return path, real
+
+
 def _windows(
     n: int, dt: float, per_window: int, directions: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -202,17 +268,13 @@ def prepare(run: Run, rig: str, settings: Settings = Settings()) -> Prepared:
             f"{run.source}: {run.duration:.3g} s is too short; diagnose needs at least two "
             f"windows of {window:g} s (--window)"
         )
+    valid = np.ones_like(y, dtype=bool)
+    if rig == "furuta" and settings.exclude_blind_zone:
+        y = y.copy()
+        y[:, 1], valid[:, 1] = potentiometer_path(y[:, 1])
     angles = _savgol(y, dt, 0)
     speeds = _savgol(y, dt, 1)
     accelerations = _savgol(y, dt, 2)
-    valid = np.ones_like(y, dtype=bool)
-    if rig == "furuta" and settings.exclude_blind_zone:
-        from pendulab.sensing.encoders import Potentiometer
-
-        pot = Potentiometer()
-        half = 0.5 * math.radians(pot.blind_zone_deg + 10.0)
-        off = np.remainder(y[:, 1] - pot.blind_zone_centre + math.pi, 2 * math.pi) - math.pi
-        valid[:, 1] = np.abs(off) > half
     noise = np.array(
         [
             np.sqrt(np.mean((y[valid[:, j], j] - angles[valid[:, j], j]) ** 2))
