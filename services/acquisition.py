@@ -46,6 +46,7 @@ from typing import Any, Protocol
 import anyio
 import numpy as np
 from pendulab.common.fileio import atomic_write_text
+from pendulab.devices.kernel_workers import WorkerPriority
 from pendulab.devices.protocol import WatchdogState
 from pendulab.devices.serial_backend import (
     DeviceError,
@@ -76,6 +77,8 @@ from pendulab.wire.messages import (
 
 #: Linear impulse of the seed 001 tap [N s] (furuta_control.tap_impulse).
 TAP_IMPULSE = 4.3e-3
+#: How often the kernel's workers are looked at again for new ones [s].
+KERNEL_WORKERS_REFRESH_S = 5.0
 #: How long the acquisition waits for a serial port's path to appear at start [s]: an
 #: emulated board makes its link a second or two after its start (its plant compiles),
 #: a board on USB appears when it has enumerated.
@@ -960,6 +963,31 @@ def _sleep_until(deadline: float) -> None:
         time.sleep(remaining)
 
 
+def kernel_workers_for(rt: Runtime) -> WorkerPriority | None:
+    """The kernel's unbound workers raised for a serial port read in real time (None
+    where that does not apply, or the kernel refused: said once in the log)."""
+    acq = rt.cfg.acquisition
+    priority = acq.kernel_workers_priority
+    if acq.backend != "serial" or rt.cfg.timing.mode != "realtime" or priority == 0:
+        return None
+    workers = WorkerPriority(priority)
+    count = workers.refresh()
+    if workers.refused:
+        rt.log.info(
+            "the kernel's unbound workers, which hand the port's bytes to this process, stay "
+            "as they are (%s): under load the board's frames may come late",
+            workers.refused,
+        )
+        return None
+    rt.log.info(
+        "the kernel's unbound workers (%d now), which hand the port's bytes to this "
+        "process, run at SCHED_FIFO %d while it runs (acquisition.kernel_workers_priority)",
+        count,
+        priority,
+    )
+    return workers
+
+
 async def run(rt: Runtime) -> None:
     """The acquisition service."""
     try:
@@ -981,6 +1009,7 @@ async def run(rt: Runtime) -> None:
     params_pub.put(Params(rig=rt.cfg.rig, name=rt.cfg.params_name, values=dataclasses.asdict(p)))
     operator = rt.inbox(rt.keys.operator("rearm"), rt.keys.operator("disturbance"), capacity=16)
     loop = Loop(rt, backend, actuator)
+    workers = kernel_workers_for(rt)
     # Before the command's own tick is applied: the loop takes its events first.
     actuator.on_rearm = lambda: loop.events.put(("rearm", "supervisor"))
     thread = threading.Thread(target=loop.run, name="acquisition-loop", daemon=True)
@@ -994,7 +1023,7 @@ async def run(rt: Runtime) -> None:
         rt.cfg.timing.rate_hz,
         rt.cfg.acquisition.watchdog_ms,
     )
-    next_summary = 0.0
+    next_summary = next_workers = 0.0
     try:
         # The loop ticks once every component of the process is set up: the others'
         # set-up (the laws' design, a few seconds) would take the interpreter from the
@@ -1025,12 +1054,19 @@ async def run(rt: Runtime) -> None:
                     rt.info["observers_us_per_tick"] = loop.observers.mean_ns / 1e3
                 rt.info.update(device_info(backend))
                 next_summary = now + 0.2
+            if workers is not None and now >= next_workers:
+                # The kernel starts workers as its pool needs them: those too.
+                workers.refresh()
+                rt.info["kernel_workers_raised"] = float(len(workers.raised))
+                next_workers = now + KERNEL_WORKERS_REFRESH_S
         if loop.error is not None:
             raise RuntimeError("acquisition loop failed") from loop.error
     finally:
         loop.stop.set()
         if thread.ident is not None:  # started
             thread.join(timeout=2.0)
+        if workers is not None:
+            workers.restore()
         close = getattr(backend, "close", None)
         if close is not None and not thread.is_alive():
             close()  # the port: the board's watchdog then zeroes its outputs

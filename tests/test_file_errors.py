@@ -63,6 +63,11 @@ CONFIG_ERRORS = [
     ("nan", GOOD + "[timing]\nrate_hz = nan\n", "timing.rate_hz must be a finite number"),
     ("inf timeout", GOOD + "[supervisor]\nstate_timeout_ms = inf\n", "state_timeout_ms must be"),
     ("start outside", GOOD + "[acquisition]\nstart_x = 0.3\n", "acquisition.start_x = 0.3"),
+    (
+        "kernel workers above the rig",
+        GOOD + "[acquisition]\nkernel_workers_priority = 10\n",
+        "acquisition.kernel_workers_priority = 10 is out of range",
+    ),
     ("no rig", 'rig_id = "r"\n', "'rig' is required"),
     ("bad rig", 'rig = "toaster"\n', "rig must be 'hbridge' or 'furuta'"),
     ("bad rig id", GOOD + 'rig_id = "a/b"\n', "rig_id"),

@@ -31,10 +31,12 @@ import pytest
 from harness import LAYOUTS, Recorder, RigProcesses, rearm_and_enter
 from launching import LauncherRun
 from pendulab.devices.device import DeviceEmulator, RigSettings
+from pendulab.devices.kernel_workers import WorkerPriority
 from pendulab.devices.protocol import PROTOCOL_VERSION, FrameDecoder, SensorFrame, WatchdogState
 from pendulab.wire import config as config_mod
 from pendulab.wire import messages as m
 from pendulab.wire.bus import query_latest
+from pendulab.wire.config import KERNEL_WORKERS_MAX_PRIORITY
 
 ROOT = Path(__file__).resolve().parents[1]
 LOOP_PROCESS = LAYOUTS["loop-process"]
@@ -500,6 +502,12 @@ def test_a_killed_acquisition_leaves_the_board_at_0_within_its_watchdog(
         ticks = after[zero].tick - before[-1].tick
         assert ticks <= round(1e-3 * watchdog_ms / tick_s) + 1, ticks
         assert waited <= 1e-3 * watchdog_ms + tick_s + 0.01, waited
+        # The killed acquisition could not give the kernel's workers back (it had raised
+        # them, docs/hardware.md): a successor takes them on and does.
+        successor = WorkerPriority(KERNEL_WORKERS_MAX_PRIORITY)
+        successor.refresh()
+        assert successor.raised or successor.refused
+        successor.restore()
     assert len(after) - zero >= 2  # and it went on at 0
 
 

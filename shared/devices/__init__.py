@@ -5,7 +5,9 @@ emulated rig behind it (``device``), and the acquisition backend that drives a b
 over pyserial and fills the same sensor messages as the emulated backends
 (``serial_backend``). ``docs/hardware.md`` documents the protocol.
 
-Modules: ``protocol``, ``budget``, ``device``, ``serial_backend``.
+Modules: ``protocol``, ``budget``, ``device``, ``serial_backend``, ``c_core`` (the firmware's
+C core through ctypes), ``kernel_workers`` (the kernel threads that hand a port's bytes
+to its reader, raised for a real-time acquisition).
 
 May import: :mod:`pendulab.wire` (the sensor message), :mod:`pendulab.control`,
 :mod:`pendulab.sensing` (the emulated rig behind the device emulator, the estimators'

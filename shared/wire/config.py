@@ -67,6 +67,9 @@ DEFAULT_BAUD = 921_600
 BAUD_RANGE = (300, 12_000_000)
 #: The watchdog time a REARM frame carries is whole milliseconds in 16 bits.
 DEVICE_WATCHDOG_MAX_MS = 65_535
+#: Highest priority the kernel's workers may get for a serial port: below the rig's own
+#: SCHED_FIFO 10 (``pendulab.services._runtime.REALTIME_PRIORITY``).
+KERNEL_WORKERS_MAX_PRIORITY = 9
 
 
 class ConfigError(ValueError):
@@ -125,6 +128,11 @@ class AcquisitionConfig:
     port: str = ""
     #: The serial line's rate [baud] (``backend = "serial"``; a USB CDC board ignores it).
     baud: int = DEFAULT_BAUD
+    #: With ``backend = "serial"`` in real time: the SCHED_FIFO priority the acquisition
+    #: gives the kernel's unbound workqueue workers while it runs, which hand the port's
+    #: bytes to it (:mod:`pendulab.devices.kernel_workers`); below the rig's own 10, and
+    #: 0 leaves them as they are. Needs the privilege the rig's real-time priority needs.
+    kernel_workers_priority: int = 9
     #: Emulated rig's carriage travel between the limit switches [m] (H-bridge).
     travel_x: float = 0.50
     travel_y: float = 0.40
@@ -512,6 +520,12 @@ def _validate_backend(cfg: RigConfig, where: str) -> None:
         raise ConfigError(
             f"{where}: acquisition.port = {acq.port!r} is for backend = 'serial'; the "
             f"backend is {acq.backend!r}"
+        )
+    if not 0 <= acq.kernel_workers_priority <= KERNEL_WORKERS_MAX_PRIORITY:
+        raise ConfigError(
+            f"{where}: acquisition.kernel_workers_priority = {acq.kernel_workers_priority!r} "
+            f"is out of range: must be in [0, {KERNEL_WORKERS_MAX_PRIORITY}] (below the "
+            "rig's own real-time priority, 10; 0 leaves the kernel's workers as they are)"
         )
     lo, hi = BAUD_RANGE
     if not lo <= acq.baud <= hi:
