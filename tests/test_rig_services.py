@@ -22,12 +22,6 @@ import pytest
 from harness import CORE, TRAVEL, RigProcesses, prezeroed, rearm_and_enter
 from pendulab.wire import messages as m
 
-#: Run alone, after the parallel part (deploy/test.sh), as the kill tests are: the rogue
-#: controller of the soft-limit test answers from this test's own process, and beside
-#: the parallel part's heaviest files it fell 50 ticks behind in CI ("controller
-#: silent"), which is the machine's load, not the rule under test.
-pytestmark = pytest.mark.realtime
-
 #: How far ahead of the status's tick a scripted run asks for its mode: time for the
 #: command to reach the supervisor and its status the controller, which in lockstep
 #: takes a few hundred ticks at most (the idle rig runs at up to about 1000 ticks/s).
@@ -92,6 +86,11 @@ def test_cart_zeroing_finds_both_axis_lengths_and_ends_centred(tmp_path: Path) -
         assert abs(state.x[5]) < math.radians(0.5)  # pendulum zero at hanging
 
 
+#: Run alone, after the parallel part (deploy/test.sh): the rogue controller answers from
+#: this test's own process, and beside the parallel part's heaviest files it fell 50
+#: ticks behind in CI ("controller silent"), which is the machine's load, not the rule
+#: under test. The other lockstep tests here run in the parallel part.
+@pytest.mark.realtime
 def test_soft_limit_stops_a_controller_driving_into_a_wall(tmp_path: Path) -> None:
     """A rogue controller asks for +X forever; the supervisor's soft limit stops it."""
     extra = prezeroed(tmp_path, (0.0, 0.0), 0.0)
