@@ -152,16 +152,20 @@ def test_a_friction_that_an_earlier_delay_absorbed_is_named_when_fitted_with_it(
     assert all(r["holds"] for r in doc["final"]["rechecks"])
 
 
-def test_a_dead_band_and_a_heavier_arm_are_both_named(tmp_path: Path) -> None:
+@pytest.mark.parametrize("seed", [107, 3007])
+def test_a_dead_band_and_a_heavier_arm_are_both_named(tmp_path: Path, seed: int) -> None:
     # The arm's inertia 26 % above the file's J0, and a dead band. Seed 107 (the
     # accuracy benchmark's run 7); on seed 4 the second pass finds the inertia on the
-    # fitting part but not on the held-out part and says none (docs/diagnose.md).
+    # fitting part but not on the held-out part and says none (docs/diagnose.md). Seed
+    # 3007: the fitting part barely shows the inertia, and fitted with C0 it ran C0 to
+    # a tenth of the set's and made the held-out residual worse; fitted alone it is
+    # found (fitted_together's contenders without their coupled parameters).
     d, delta = 350.0, 1e-3
     effects = (
         f"input_deadband:location=amplifier,d={d}",
         f"inertia_mismatch:location=arm,delta={delta}",
     )
-    paths, doc, named, final = _furuta_pair(tmp_path, effects, seed=107)
+    paths, doc, named, final = _furuta_pair(tmp_path, effects, seed=seed)
     assert sorted(named[:2]) == ["inertia_mismatch", "input_deadband"], named
     assert named[2:] in (["none"], []), named
     assert final["input_deadband"]["parameters"]["d"] == pytest.approx(d, rel=0.2)

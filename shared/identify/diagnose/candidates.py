@@ -125,6 +125,7 @@ class _Coding:
         location: str,
         params: Any,
         also: tuple[str, ...] = (),
+        coupled: bool = True,
     ) -> _Coding:
         bounds = effect.bounds(rig, location, params)
         grids = effect.grids()
@@ -134,20 +135,20 @@ class _Coding:
         # move by: it stays.
         # ``also``: parameters an earlier pass moved with its own effect, freed again
         # (``--iterate``; they were fitted without this one).
-        names = effect.coupled(rig, location)
-        names += tuple(n for n in also if n not in names)
-        coupled = tuple(n for n in names if getattr(params, n) > 0)
-        base = [float(getattr(params, n)) for n in coupled]
+        names = effect.coupled(rig, location) if coupled else ()
+        names += tuple(n for n in also if n not in names) if coupled else ()
+        coupled_names = tuple(n for n in names if getattr(params, n) > 0)
+        base = [float(getattr(params, n)) for n in coupled_names]
         low_ratio, high_ratio = COUPLED_RATIO
         lower = np.array([bounds[n][0] for n in own] + [low_ratio * v for v in base])
         upper = np.array([bounds[n][1] for n in own] + [high_ratio * v for v in base])
-        offset = np.array([offsets[n] for n in own] + [0.0] * len(coupled))
-        log = np.array([grids[n] != "linear" for n in own] + [True] * len(coupled))
+        offset = np.array([offsets[n] for n in own] + [0.0] * len(coupled_names))
+        log = np.array([grids[n] != "linear" for n in own] + [True] * len(coupled_names))
         # A magnitude stops at 1e-4 of its range: zero in all but name.
         floor = (offset == 0) & log
         lower = np.where(floor, np.maximum(lower, 1e-4 * upper), lower)
         nominal = np.array([0.0] * len(own) + base)
-        return cls(own + coupled, len(own), lower, upper, offset, log, nominal)
+        return cls(own + coupled_names, len(own), lower, upper, offset, log, nominal)
 
     @property
     def coupled(self) -> tuple[str, ...]:
@@ -278,6 +279,7 @@ def fit_candidate(
     reference: dict[str, float],
     moved_fits: dict[tuple[str, ...], dict[str, float]] | None = None,
     also: tuple[str, ...] = (),
+    coupled: bool = True,
 ) -> Candidate:
     """Fit one (effect, location) on the training windows and score it.
 
@@ -297,6 +299,8 @@ def fit_candidate(
     also : tuple of str
         Nominal parameters fitted with the effect besides its own coupled ones (those
         an earlier pass of ``--iterate`` moved).
+    coupled : bool
+        False: the effect's parameters alone, every nominal one held at the set's value.
 
     Returns
     -------
@@ -306,7 +310,7 @@ def fit_candidate(
 
     started = time.process_time()
     rig = nominal.rig
-    coding = _Coding.of(effect, rig, location, nominal.params, also)
+    coding = _Coding.of(effect, rig, location, nominal.params, also, coupled=coupled)
     count = 0
     zero0 = reference["zero"]
 

@@ -23,6 +23,7 @@ from pendulab.identify.diagnose.candidates import (
     Candidate,
     _Coding,
     confirms,
+    fit_candidate,
     held_out,
     moved_json,
 )
@@ -332,6 +333,10 @@ def _rescored(c: Candidate, d: Diagnosis, nominal: AugmentedModel, settings: Set
     )  # fmt: skip
 
 
+def _same(a: Candidate, b: Candidate) -> bool:
+    return (a.effect.name, a.effect.location) == (b.effect.name, b.effect.location)
+
+
 def fitted_together(d: Diagnosis, nominal: AugmentedModel, settings: Settings) -> Diagnosis:
     """A later pass with its best candidates refitted together with the effects found
     before them; the winner is the best of those that still pass the pass's tests.
@@ -360,12 +365,28 @@ def fitted_together(d: Diagnosis, nominal: AugmentedModel, settings: Settings) -
         contenders.append(d.winner)
     if not contenders:
         return d
+    # Each contender that moved nominal parameters is also fitted without them. Where
+    # the fitting part barely shows the effect, its coupled parameters can run to
+    # their bounds: a heavier Furuta arm behind a fitted dead band came out with C0 at a
+    # tenth of the set's and made the held-out residual 2.8 times worse, while the
+    # inertia alone removed most of it. The held-out part, as below, chooses.
+    alone = [
+        fit_candidate(type(c.effect), c.effect.location, d.nominal, d.prep, settings,
+                      d.reference, coupled=False)
+        for c in contenders
+        if c.moved
+    ]  # fmt: skip
+    contenders += [c for c in alone if c.delta_bic < -settings.evidence]
     rescored = {id(c): _rescored(c, d, nominal, settings) for c in contenders}
-    candidates = sorted((rescored.get(id(c), c) for c in d.candidates), key=lambda c: c.bic)
     held = [rescored[id(c)] for c in contenders if rescored[id(c)].confirmed]
     # Each passed the in-sample evidence; fitted together, their in-sample fits are
     # close, and the held-out part (not fitted) tells them apart.
     winner = min(held, key=lambda c: c.heldout_rss) if held else None
+    # The report's table: one row per (effect, location), the winner's own form.
+    shown = [rescored.get(id(c), c) for c in d.candidates]
+    if winner is not None and any(winner is rescored.get(id(c)) for c in alone):
+        shown = [winner if _same(c, winner) else c for c in shown]
+    candidates = sorted(shown, key=lambda c: c.bic)
     if winner is None:
         return dataclasses.replace(d, candidates=candidates, winner=None, augmented=d.nominal,
                                    fit_after=d.fit_before, sim_after=d.sim_before,
