@@ -973,6 +973,7 @@ def kernel_workers_for(rt: Runtime) -> WorkerPriority | None:
     workers = WorkerPriority(priority)
     count = workers.refresh()
     if workers.refused:
+        workers.restore()  # any it raised before the kernel refused
         rt.log.info(
             "the kernel's unbound workers, which hand the port's bytes to this process, stay "
             "as they are (%s): under load the board's frames may come late",

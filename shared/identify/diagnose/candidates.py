@@ -135,8 +135,10 @@ class _Coding:
         # move by: it stays.
         # ``also``: parameters an earlier pass moved with its own effect, freed again
         # (``--iterate``; they were fitted without this one).
-        names = effect.coupled(rig, location) if coupled else ()
-        names += tuple(n for n in also if n not in names) if coupled else ()
+        names: tuple[str, ...] = ()
+        if coupled:
+            names = effect.coupled(rig, location)
+            names += tuple(n for n in also if n not in names)
         coupled_names = tuple(n for n in names if getattr(params, n) > 0)
         base = [float(getattr(params, n)) for n in coupled_names]
         low_ratio, high_ratio = COUPLED_RATIO

@@ -162,12 +162,11 @@ def potentiometer_path(beta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     there. The pendulum's own readings change by less than :data:`POT_MAX_STEP` from one
     sample to the next, modulo a turn; a random one rarely does. So the path is made of
     the runs of at least :data:`POT_MIN_RUN` readings outside the zone (with a margin)
-    that do, each unwrapped within
-    itself and then moved by the whole turns that bring its first reading nearest the
-    last one before the gap (the pendulum moves less than half a turn while it crosses
-    or turns back inside a 20 degree zone). Readings outside those runs are not real;
-    they are replaced by the straight line between their neighbours (for the smoothing)
-    and marked so.
+    that do, each unwrapped within itself and then moved by the whole turns that bring
+    its first reading nearest the last one before the gap (the pendulum moves less than
+    half a turn while it crosses or turns back inside a 20 degree zone). Readings
+    outside those runs are not real; they are replaced by the straight line between
+    their neighbours (for the smoothing) and marked so.
 
     Returns
     -------
