@@ -16,13 +16,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from harness import CORE, RigProcesses
+from harness import CORE, LAYOUTS, RigProcesses
 from mcap.reader import make_reader
 from pendulab.app.cli import main as cli_main
 from pendulab.logs.runlog import LoggedMessage, latest_run, read_logged, sequence_gaps
 from pendulab.wire import messages as m
 
 TWO_PI = 2.0 * math.pi
+#: The rig's loop in the shipped single-machine layout (one process), the logger in its
+#: own: the logger's subject is what reaches it from another process, and a lockstep
+#: tick costs a quarter of the CPU it costs with every service alone.
+SHIPPED = LAYOUTS["loop-process"]
 
 
 def acquisition_tick(rig: RigProcesses) -> float:
@@ -62,7 +66,7 @@ def read_csv(path: Path) -> tuple[list[str], list[list[float]]]:
 def test_the_log_holds_every_tick_of_a_10_s_run(tmp_path: Path) -> None:
     # 10 s of the rig's time: 10 000 ticks, 20 of the logger's chunk flushes and 10 of its
     # fsyncs, so every way a message could be lost in the file has come round many times.
-    with RigProcesses(tmp_path, services=[*CORE, "logger"]) as rig:
+    with RigProcesses(tmp_path, services=[*CORE, "logger"], processes=SHIPPED) as rig:
         start_rig_with_logger(rig)
         rig.wait_for(lambda: acquisition_tick(rig) >= 10_000, 300, "10 s of simulated time")
         health = stop_logging(rig)
@@ -108,11 +112,15 @@ def test_the_log_holds_every_tick_of_a_10_s_run(tmp_path: Path) -> None:
 
 
 def test_a_killed_logger_loses_at_most_its_last_second(tmp_path: Path) -> None:
-    with RigProcesses(tmp_path, services=[*CORE, "logger"]) as rig:
+    with RigProcesses(tmp_path, services=[*CORE, "logger"], processes=SHIPPED) as rig:
         rig.start("logger")
         published = rig.record(rig.keys.sensors, m.Sensors)
         rig.start(*CORE)
         rig.wait_for(lambda: acquisition_tick(rig) >= 2500, 120, "2.5 s of ticks")
+        # And more than a second of the wall clock (in one process the lockstep rig can
+        # run 2.5 s of its time in less), so that "its last second" is a part of the run.
+        first_arrival = published.items[0][2]
+        rig.wait_for(lambda: time.monotonic() > first_arrival + 1.5, 10, "1.5 s of running")
         killed_at = time.monotonic()
         rig.kill("logger")  # SIGKILL
         with published.lock:
@@ -136,7 +144,9 @@ def test_export_of_a_short_rotated_run(tmp_path: Path, capsys: pytest.CaptureFix
     """Started by command, junk on the command key, stopped by SIGTERM, then exported."""
     junk = b"\xc1 not msgpack"
     config = "rotate_mb = 0.1\nautostart = false"
-    with RigProcesses(tmp_path, services=[*CORE, "logger"], extra_config=config) as rig:
+    with RigProcesses(
+        tmp_path, services=[*CORE, "logger"], extra_config=config, processes=SHIPPED
+    ) as rig:
         start_rig_with_logger(rig)
         rig.wait_for(lambda: logger_info(rig).get("logging") == 0, 10, "the logger's health")
         assert latest_run(tmp_path / "runs", "test") == []

@@ -19,19 +19,43 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
-from harness import CORE, TRAVEL, RigProcesses, prezeroed, rearm_and_enter
+from harness import CORE, LAYOUTS, TRAVEL, RigProcesses, prezeroed, rearm_and_enter
 from pendulab.wire import messages as m
 
 #: How far ahead of the status's tick a scripted run asks for its mode: time for the
 #: command to reach the supervisor and its status the controller, which in lockstep
-#: takes a few hundred ticks at most (the idle rig runs at up to about 1000 ticks/s).
+#: takes a few hundred ticks at most (the idle rig runs at up to about 1000 ticks/s
+#: with every service alone). See :func:`entry_tick` for rigs that run faster.
 ENTRY_LEAD_TICKS = 400
+#: The wall time an entry tick is set ahead of the fastest rig [s]: a command's way to
+#: the supervisor and its status's to the controller, with room for a loaded machine
+#: (the margin :data:`ENTRY_LEAD_TICKS` gives a rig of every service alone).
+ENTRY_LEAD_S = 0.4
 #: The Furuta rig's control rate in these tests (harness.write_config).
 FURUTA_RATE_HZ = 200.0
 #: The tick the scripted swing-up starts at: 25 s of simulated time, well after the
 #: 1500-2500 ticks a rig has run before its first operator command here (the
 #: acquisition runs in real time until the supervisor's first command).
 FURUTA_ENTRY_TICK = 5000
+#: The layout the rig's behaviour is tested in: the shipped single-machine one (the
+#: loop's components in one process, deploy/*.toml). A lockstep tick there costs a
+#: quarter of the CPU it costs across four processes, and one process starts instead of
+#: four. The tests whose subject is a process of its own (a killed controller, bad
+#: messages on each service's keys, two rigs tick for tick) run every service alone.
+SHIPPED = LAYOUTS["loop-process"]
+
+
+def entry_tick(rigs: list[RigProcesses]) -> int:
+    """A tick ahead of every rig by :data:`ENTRY_LEAD_S` of its fastest rate.
+
+    Idle in lockstep, the loop in one process runs several thousand ticks a second, every
+    service alone about a thousand: a fixed lead that suits one is too short for the other.
+    """
+    first = [(time.monotonic(), rig.status().tick) for rig in rigs]
+    time.sleep(0.5)
+    now = [(time.monotonic(), rig.status().tick) for rig in rigs]
+    rate = max((n - f) / (tn - tf) for (tf, f), (tn, n) in zip(first, now, strict=True))
+    return max(n for _, n in now) + max(ENTRY_LEAD_TICKS, round(rate * ENTRY_LEAD_S))
 
 
 def states_between(states, first: int, last: int, timeout: float) -> list[tuple[float, m.State]]:
@@ -68,7 +92,9 @@ def wait_sim_time(
 
 
 def test_cart_zeroing_finds_both_axis_lengths_and_ends_centred(tmp_path: Path) -> None:
-    with RigProcesses(tmp_path, services=("acquisition", "estimator", "supervisor")) as rig:
+    with RigProcesses(
+        tmp_path, services=("acquisition", "estimator", "supervisor"), processes=SHIPPED
+    ) as rig:
         rig.start()
         rig.operator("zeroing_speed", m.OperatorZeroingSpeed(rpm=150.0))
         rig.operator("mode", m.OperatorMode(mode="zeroing"))
@@ -158,7 +184,7 @@ def test_hbridge_regulation_through_the_services(
     tmp_path: Path, mode: str, angle_deg: float, target_deg: float, band_deg: float
 ) -> None:
     extra = prezeroed(tmp_path, (0.0, 0.0), angle_deg, held=mode == "inverted")
-    with RigProcesses(tmp_path, extra_config=extra) as rig:
+    with RigProcesses(tmp_path, extra_config=extra, processes=SHIPPED) as rig:
         rig.start()
         states = rig.record(rig.keys.state, m.State)
         actuators = rig.record(rig.keys.actuator, m.Actuator)
@@ -182,7 +208,7 @@ def test_hbridge_regulation_through_the_services(
 
 
 def test_furuta_swings_up_within_20_s_and_holds_10_s(tmp_path: Path) -> None:
-    with RigProcesses(tmp_path, rig="furuta") as rig:
+    with RigProcesses(tmp_path, rig="furuta", processes=SHIPPED) as rig:
         rig.start()
         states = rig.record(rig.keys.state, m.State)
         rig.wait_for(lambda: rig.status() is not None, 30, "status")
@@ -194,7 +220,7 @@ def test_furuta_swings_up_within_20_s_and_holds_10_s(tmp_path: Path) -> None:
         # after 2.3 s at tick 5000, 4.0 s at 3000, 9.3 s at 3001).
         # Ahead of the rig in any run that started in time; a later one still enters
         # at a tick of its own, ahead of it.
-        at = max(FURUTA_ENTRY_TICK, rig.status().tick + ENTRY_LEAD_TICKS)
+        at = max(FURUTA_ENTRY_TICK, entry_tick([rig]))
         rig.operator("mode", m.OperatorMode(mode="swingup", at_tick=at))
         rig.wait_for(lambda: rig.status().mode == "swingup", 30, "swing-up mode")
         run = states_between(states, at, at + round(32.0 * FURUTA_RATE_HZ), 240)
@@ -287,7 +313,7 @@ def test_bad_messages_on_every_key_are_dropped_and_counted(tmp_path: Path) -> No
 
 def test_servo_moves_the_cart_to_the_operators_setpoint(tmp_path: Path) -> None:
     extra = prezeroed(tmp_path, (0.0, 0.0), 0.0)
-    with RigProcesses(tmp_path, extra_config=extra) as rig:
+    with RigProcesses(tmp_path, extra_config=extra, processes=SHIPPED) as rig:
         rig.start()
         states = rig.record(rig.keys.state, m.State)
         rig.operator("setpoint", m.OperatorSetpoint(x=0.10, y=-0.05))
@@ -312,7 +338,7 @@ def test_the_emulated_rig_runs_an_augmented_parameter_file(tmp_path: Path) -> No
         'rig = "furuta"\nbase = "furuta-thesis"\n\n[[augment]]\neffect = "input_deadband"\n'
         'location = "amplifier"\nd = 6900.0\n'
     )
-    with RigProcesses(tmp_path, rig="furuta") as rig:
+    with RigProcesses(tmp_path, rig="furuta", processes=SHIPPED) as rig:
         text = rig.config.read_text().replace(
             'rig = "furuta"', f'rig = "furuta"\nparams = "{params}"'
         )
@@ -387,15 +413,19 @@ def test_two_scripted_lockstep_swing_ups_are_the_same_tick_for_tick(tmp_path: Pa
     Lockstep makes each tick's command the supervisor's for that tick, the emulator's
     sensor noise is seeded and drawn once a tick, and the mode is entered on the state
     of the tick asked for, by supervisor and controller alike: every state is then the
-    same in both runs, bit for bit. Both rigs run at once, so that one entry tick lies
-    ahead of both.
+    same in both runs, bit for bit. One rig runs every service alone, the other the
+    shipped layout (the loop in one process, its messages delivered locally), so the
+    runs being the same also says the layouts are the same rig. Both run at once, so
+    that one entry tick lies ahead of both.
     """
     seconds = 3.0
     with contextlib.ExitStack() as stack:
         rigs = []
-        for name in ("first", "second"):
+        for name, layout in (("per-service", {}), ("loop-process", SHIPPED)):
             (tmp_path / name).mkdir()
-            rigs.append(stack.enter_context(RigProcesses(tmp_path / name, rig="furuta")))
+            rigs.append(
+                stack.enter_context(RigProcesses(tmp_path / name, rig="furuta", processes=layout))
+            )
         for rig in rigs:
             rig.start(wait=False)
         for rig in rigs:
@@ -407,7 +437,7 @@ def test_two_scripted_lockstep_swing_ups_are_the_same_tick_for_tick(tmp_path: Pa
             rig.operator("mode", m.OperatorMode(mode="zeroing"))
         for rig in rigs:
             rig.wait_for(lambda r=rig: r.status().zeroed, 10, "Furuta zeroing")
-        at = max(rig.status().tick for rig in rigs) + ENTRY_LEAD_TICKS
+        at = entry_tick(rigs)
         for rig in rigs:
             rig.operator("mode", m.OperatorMode(mode="swingup", at_tick=at))
         for rig in rigs:
