@@ -33,10 +33,11 @@ ENTRY_LEAD_TICKS = 400
 ENTRY_LEAD_S = 0.4
 #: The Furuta rig's control rate in these tests (harness.write_config).
 FURUTA_RATE_HZ = 200.0
-#: The tick the scripted swing-up starts at: 25 s of simulated time, well after the
-#: 1500-2500 ticks a rig has run before its first operator command here (the
-#: acquisition runs in real time until the supervisor's first command).
-FURUTA_ENTRY_TICK = 5000
+#: The tick the scripted swing-up starts at: 200 s of simulated time. Idle in lockstep
+#: the loop in one process runs 5 000 to 10 000 ticks a second (every service alone
+#: about 1 000), so the rig is there a few seconds after zeroing, and well ahead of
+#: where it is when the command goes out.
+FURUTA_ENTRY_TICK = 40_000
 #: The layout the rig's behaviour is tested in: the shipped single-machine one (the
 #: loop's components in one process, deploy/*.toml). A lockstep tick there costs a
 #: quarter of the CPU it costs across four processes, and one process starts instead of
@@ -217,7 +218,7 @@ def test_furuta_swings_up_within_20_s_and_holds_10_s(tmp_path: Path) -> None:
         # At a given tick, so that supervisor and controller take the mode on the same
         # state and the run is the same every time (lockstep; the sensor noise is drawn
         # once a tick from the start, so another entry tick is another run: caught
-        # after 2.3 s at tick 5000, 4.0 s at 3000, 9.3 s at 3001).
+        # after 7.3 s at tick 40 000; 2.2 to 6.1 s at ticks 10 149 to 14 459).
         # Ahead of the rig in any run that started in time; a later one still enters
         # at a tick of its own, ahead of it.
         at = max(FURUTA_ENTRY_TICK, entry_tick([rig]))
