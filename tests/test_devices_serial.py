@@ -187,10 +187,14 @@ def test_the_compiled_receive_path_is_the_default_where_it_builds(link: Path) ->
             furuta_host(str(link), decoder="fast")
 
 
+@pytest.mark.realtime
 def test_device_watchdog_in_real_time_latches_until_rearm(link: Path) -> None:
+    # Run alone, after the parallel part (deploy/test.sh): the trip is counted to the
+    # tick from the first frame that applied the host's last command, and beside the
+    # parallel part's heaviest files the host once read that frame a tick late in CI
+    # (19 ticks counted, not 20), which is the machine's load, not the watchdog.
     with DeviceEmulator("furuta", link=link, mode="realtime").start():
-        # 100 ms: a host on a busy machine (the suite runs in parallel) must not trip it
-        # before it goes quiet.
+        # 100 ms: a host on a busy machine must not trip it before it goes quiet.
         be = furuta_host(str(link), watchdog_ms=100.0)
         got = [be.step(np.array([1000.0])) for _ in range(20)]
         prev, last = got[-2], got[-1]
