@@ -44,6 +44,11 @@ LAYOUTS: dict[str, dict[str, tuple[str, ...]]] = {
     "per-service": {},
     "loop-process": {"loop": LOOP},
 }
+#: The layout the rig's behaviour is tested in, the shipped single-machine one: one
+#: process starts instead of four, and a lockstep tick costs a quarter of the CPU it
+#: costs across four processes. The tests whose subject is a process of its own (a
+#: killed or hung service, bad messages on each service's keys) run every service alone.
+SHIPPED = LAYOUTS["loop-process"]
 
 #: Debian's Chromium, driven by Playwright for the browser tests and benchmarks (its own
 #: browser download cannot run here), and the flags it needs headless on this machine:

@@ -17,7 +17,7 @@ from collections.abc import Iterator
 import msgpack
 import pytest
 import zenoh
-from harness import LAYOUTS, free_port
+from harness import SHIPPED, free_port
 from pendulab.app.cli import main
 from pendulab.wire import messages
 from pendulab.wire.bus import query_latest
@@ -33,7 +33,7 @@ STATE_FIELDS = {f.name for f in dataclasses.fields(messages.State)}
 def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LauncherRun]:
     """A rig under ``pendulab up`` in the shipped single-machine layout, running and
     publishing state."""
-    run = LauncherRun(tmp_path_factory.mktemp("live"), processes=LAYOUTS["loop-process"])
+    run = LauncherRun(tmp_path_factory.mktemp("live"), processes=SHIPPED)
     try:
         run.wait_alive()
         run.wait_until(

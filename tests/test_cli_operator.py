@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from harness import LAYOUTS, RigProcesses
+from harness import SHIPPED, RigProcesses
 from pendulab.app.cli import operator_message
 from pendulab.plant.params import ParameterError
 from pendulab.wire import messages as m
@@ -36,7 +36,7 @@ def pendulab(*args: str) -> subprocess.CompletedProcess[str]:
 
 def test_op_changes_the_mode_and_refuses_bad_values(tmp_path: Path) -> None:
     services = ("acquisition", "estimator", "supervisor")
-    with RigProcesses(tmp_path, services=services, processes=LAYOUTS["loop-process"]) as rig:
+    with RigProcesses(tmp_path, services=services, processes=SHIPPED) as rig:
         # Every sample on the rig's keys, the CLI's commands among them, with its encoding.
         seen: dict[str, set[str]] = {}
         sub = rig.session.declare_subscriber(

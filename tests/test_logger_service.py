@@ -16,17 +16,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from harness import CORE, LAYOUTS, RigProcesses
+from harness import CORE, SHIPPED, RigProcesses
 from mcap.reader import make_reader
 from pendulab.app.cli import main as cli_main
 from pendulab.logs.runlog import LoggedMessage, latest_run, read_logged, sequence_gaps
 from pendulab.wire import messages as m
 
 TWO_PI = 2.0 * math.pi
-#: The rig's loop in the shipped single-machine layout (one process), the logger in its
-#: own: the logger's subject is what reaches it from another process, and a lockstep
-#: tick costs a quarter of the CPU it costs with every service alone.
-SHIPPED = LAYOUTS["loop-process"]
 
 
 def acquisition_tick(rig: RigProcesses) -> float:

@@ -19,7 +19,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
-from harness import CORE, LAYOUTS, TRAVEL, RigProcesses, prezeroed, rearm_and_enter
+from harness import CORE, SHIPPED, TRAVEL, RigProcesses, prezeroed, rearm_and_enter
 from pendulab.wire import messages as m
 
 #: How far ahead of the status's tick a scripted run asks for its mode: time for the
@@ -38,12 +38,6 @@ FURUTA_RATE_HZ = 200.0
 #: about 1 000), so the rig is there a few seconds after zeroing, and well ahead of
 #: where it is when the command goes out.
 FURUTA_ENTRY_TICK = 40_000
-#: The layout the rig's behaviour is tested in: the shipped single-machine one (the
-#: loop's components in one process, deploy/*.toml). A lockstep tick there costs a
-#: quarter of the CPU it costs across four processes, and one process starts instead of
-#: four. The tests whose subject is a process of its own (a killed controller, bad
-#: messages on each service's keys, two rigs tick for tick) run every service alone.
-SHIPPED = LAYOUTS["loop-process"]
 
 
 def entry_tick(rigs: list[RigProcesses]) -> int:
