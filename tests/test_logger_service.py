@@ -119,8 +119,16 @@ def test_a_killed_logger_loses_at_most_its_last_second(tmp_path: Path) -> None:
         rig.wait_for(lambda: time.monotonic() > first_arrival + 1.5, 10, "1.5 s of running")
         killed_at = time.monotonic()
         rig.kill("logger")  # SIGKILL
-        with published.lock:
-            seen = [(body.tick, arrived) for _, body, arrived in published.items]
+        dead_at = time.monotonic()
+        # By the publisher's stamps, not by when they came here: this process receives
+        # the fast loop's readings up to thousands of ticks behind on a loaded machine.
+        # Readings come in order, so once one stamped after the death is here, so is
+        # every one before it.
+        rig.wait_for(
+            lambda: bool(published.published(dead_at, math.inf)), 30, "a reading after the kill"
+        )
+        a_second_before = [b.tick for _, b in published.published(-math.inf, killed_at - 1.0)]
+        before_death = [b.tick for _, b in published.published(-math.inf, dead_at)]
         keys = rig.keys
     files = latest_run(tmp_path / "runs", "test")
     messages, reports = read_logged(files)
@@ -129,10 +137,9 @@ def test_a_killed_logger_loses_at_most_its_last_second(tmp_path: Path) -> None:
 
     ticks = [body.tick for _, body in decoded(messages, keys.sensors, m.Sensors)]
     assert ticks == list(range(len(ticks)))  # complete from tick 0, nothing torn
-    a_second_before = [tick for tick, arrived in seen if arrived <= killed_at - 1.0]
     assert a_second_before, "the rig ran for more than a second"
     assert ticks[-1] >= max(a_second_before)
-    assert ticks[-1] <= max(tick for tick, _ in seen)
+    assert ticks[-1] <= max(before_death)
     assert sequence_gaps(messages).gaps == 0
 
 
