@@ -72,12 +72,17 @@ def states_between(states, first: int, last: int, timeout: float) -> list[tuple[
 def wait_sim_time(
     states, duration: float, timeout: float, after: float = -math.inf
 ) -> list[tuple[float, m.State]]:
-    """Collect (sim_t, state) arriving after ``after`` until ``duration`` sim-seconds passed."""
+    """Collect (sim_t, state) published after ``after`` (this process's clock) until
+    ``duration`` sim-seconds passed.
+
+    By the publisher's stamp, not by when a state came here: on a loaded machine this
+    process receives the loop in one process's states thousands of ticks behind.
+    """
     deadline = time.monotonic() + timeout
     start = None
     while time.monotonic() < deadline:
         with states.lock:
-            items = [(h.sim_t, b) for h, b, arrived in states.items if arrived > after]
+            items = [(h.sim_t, b) for h, b, _ in states.items if h.t > after]
         if items:
             start = items[0][0] if start is None else start
             if items[-1][0] - start >= duration:
