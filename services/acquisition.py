@@ -17,9 +17,11 @@ link lost) trips this watchdog with the board's words, and a re-arm re-arms the 
 Timing: in ``realtime`` a dedicated thread paces the loop on the monotonic clock
 (``asyncio`` timers resolve to about a millisecond, too coarse for a 1 kHz loop); in
 ``lockstep`` the period advances when the actuator command for the period just
-published arrives, so a run is deterministic and as fast as the other services allow.
+published arrives, so a run is deterministic and as fast as the other services allow
+(or, with ``[timing] target_realtime_rate``, no faster than that multiple of real time).
 If the command does not come within the watchdog time, the watchdog trips and the
-rig carries on in real time at 0 V (an unattended rig keeps moving under gravity).
+rig carries on in real time (at that rate) at 0 V (an unattended rig keeps moving
+under gravity).
 A board that ticks on its own clock paces the loop instead, in both modes
 (``backend.paces_itself``): each step waits for its next frame.
 
@@ -807,10 +809,15 @@ class Loop:
     def _run(self) -> None:
         period = self.backend.control_period
         lockstep = self.rt.cfg.timing.mode == "lockstep"
+        target_rate = self.rt.cfg.timing.target_realtime_rate if lockstep else 0.0
+        # The wall time a tick takes at least: the period, or in lockstep at a target
+        # real-time rate the period over that rate (a tripped lockstep rig, which awaits
+        # no command, ticks on it too).
+        wall_period = period / target_rate if target_rate > 0 else period
         sensors = self.backend.step(np.zeros(self.backend.n_inputs))
         self.stepped_at = time.monotonic()
         self._publish(sensors)
-        next_deadline = time.monotonic() + period
+        next_deadline = time.monotonic() + wall_period
         while not self.stop.is_set():
             self._handle_events()
             waiting_for_first = self.actuator.snapshot()[1] < 0
@@ -829,14 +836,21 @@ class Loop:
             elif lockstep and awaits:
                 # Advance when the command for the tick just published arrives.
                 self._await_command(sensors.tick, time.monotonic() + self.watchdog_s)
-                next_deadline = time.monotonic() + period
+                if target_rate > 0:
+                    # Not before the target rate's time for this tick; a tick that is
+                    # late on it moves the schedule on instead of hurrying the next.
+                    _sleep_until(next_deadline)
+                    next_deadline = max(next_deadline, time.monotonic() - wall_period)
+                    next_deadline += wall_period
+                else:
+                    next_deadline = time.monotonic() + period
             else:
                 _sleep_until(next_deadline)
                 now = time.monotonic()
-                if now - next_deadline > period:
-                    self.overruns += int((now - next_deadline) / period)
+                if now - next_deadline > wall_period:
+                    self.overruns += int((now - next_deadline) / wall_period)
                     next_deadline = now
-                next_deadline += period
+                next_deadline += wall_period
             last = sensors.tick
             tick = self._tick_then_flush if self.hold_observers else self._tick
             sensors = self.rt.cpu.call(tick, sensors.tick)  # type: ignore[assignment]

@@ -61,6 +61,11 @@ CONFIG_ERRORS = [
     ("out of range", GOOD + "[supervisor]\nsoft_margin = 0.7\n", "supervisor.soft_margin = 0.7"),
     ("negative", GOOD + "[acquisition]\nwatchdog_ms = -1.0\n", "acquisition.watchdog_ms = -1.0"),
     ("nan", GOOD + "[timing]\nrate_hz = nan\n", "timing.rate_hz must be a finite number"),
+    (
+        "negative target rate",
+        GOOD + "[timing]\ntarget_realtime_rate = -1.0\n",
+        "timing.target_realtime_rate must be in [0, 1000]",
+    ),
     ("inf timeout", GOOD + "[supervisor]\nstate_timeout_ms = inf\n", "state_timeout_ms must be"),
     ("start outside", GOOD + "[acquisition]\nstart_x = 0.3\n", "acquisition.start_x = 0.3"),
     (

@@ -82,11 +82,20 @@ class TimingConfig:
 
     ``realtime``: the acquisition ticks on the wall clock at ``rate_hz``.
     ``lockstep``: it advances one period when that period's actuator command arrives —
-    deterministic, and as fast as the machine allows (tests, batch experiments).
+    deterministic, and as fast as the machine allows (tests, batch experiments), or no
+    faster than ``target_realtime_rate`` times the wall clock.
     """
 
     mode: str = "realtime"
     rate_hz: float = 1000.0
+    #: In lockstep, the fastest the emulated rig may run, as a multiple of real time
+    #: (Drake's ``Simulator::set_target_realtime_rate``): 1 shows a lockstep run at its
+    #: own speed in the dashboard, 0.2 lets a test that waits on the wall clock (a
+    #: restart, a lapsing liveliness token) leave the machine's cores to others. Slower
+    #: services slow it further, as ever, and a tick late on the target is not made up
+    #: later. 0: as fast as the services answer. Real time ignores it (the wall clock
+    #: paces the rig at ``rate_hz``), as does a board that paces itself.
+    target_realtime_rate: float = 0.0
     #: Per-tick messages older than this (by their monotonic timestamp) are dropped as
     #: stale [ms]; 0 disables the check. Monotonic clocks are comparable between the
     #: processes of one machine only: set 0 when services run on several machines.
@@ -460,6 +469,12 @@ def _validate(cfg: RigConfig) -> RigConfig:
         )
     if not 1.0 <= cfg.timing.rate_hz <= 20_000.0:
         raise ConfigError(f"{where}: timing.rate_hz must be in [1, 20000]")
+    rate = cfg.timing.target_realtime_rate
+    if not (math.isfinite(rate) and 0.0 <= rate <= 1000.0):
+        raise ConfigError(
+            f"{where}: timing.target_realtime_rate must be in [0, 1000] "
+            f"(0: as fast as the services answer), got {rate!r}"
+        )
     if cfg.supervisor.pendulum_zeroing not in ("rest", "stops"):
         raise ConfigError(f"{where}: supervisor.pendulum_zeroing must be 'rest' or 'stops'")
     _validate_backend(cfg, where)
