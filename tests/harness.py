@@ -49,6 +49,12 @@ LAYOUTS: dict[str, dict[str, tuple[str, ...]]] = {
 #: costs across four processes. The tests whose subject is a process of its own (a
 #: killed or hung service, bad messages on each service's keys) run every service alone.
 SHIPPED = LAYOUTS["loop-process"]
+#: ``[timing]`` for the lockstep tests that wait on the wall clock (a restart, a lapsing
+#: liveliness token, counts going up) rather than on the rig's own time: the rig no
+#: faster than a fifth of real time (200 ticks a second at 1 kHz). Idle, a lockstep rig
+#: otherwise runs as fast as its services answer, and takes the cores that the parallel
+#: part's other tests need for nothing.
+WALL_CLOCK_PACE = "target_realtime_rate = 0.2"
 
 #: Debian's Chromium, driven by Playwright for the browser tests and benchmarks (its own
 #: browser download cannot run here), and the flags it needs headless on this machine:

@@ -17,7 +17,7 @@ from collections.abc import Iterator
 import msgpack
 import pytest
 import zenoh
-from harness import SHIPPED, free_port
+from harness import SHIPPED, WALL_CLOCK_PACE, free_port
 from pendulab.app.cli import main
 from pendulab.wire import messages
 from pendulab.wire.bus import query_latest
@@ -33,7 +33,9 @@ STATE_FIELDS = {f.name for f in dataclasses.fields(messages.State)}
 def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LauncherRun]:
     """A rig under ``pendulab up`` in the shipped single-machine layout, running and
     publishing state."""
-    run = LauncherRun(tmp_path_factory.mktemp("live"), processes=SHIPPED)
+    run = LauncherRun(
+        tmp_path_factory.mktemp("live"), processes=SHIPPED, timing_extra=WALL_CLOCK_PACE
+    )
     try:
         run.wait_alive()
         run.wait_until(

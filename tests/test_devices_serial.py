@@ -225,6 +225,10 @@ def test_device_watchdog_in_real_time_latches_until_rearm(link: Path) -> None:
         be.close()
 
 
+#: Real time, run alone (deploy/test.sh): once tripped, the board runs on its own clock
+#: with a 20 ms watchdog, and on a fully loaded machine it was seen to trip again
+#: between the host's steps after the re-arm.
+@pytest.mark.realtime
 def test_device_watchdog_in_lockstep_trips_at_the_next_tick(link: Path) -> None:
     with DeviceEmulator("furuta", link=link, mode="lockstep").start() as dev:
         be = furuta_host(str(link), watchdog_ms=20.0)
@@ -320,6 +324,9 @@ def test_unplugged_device_is_a_fault_and_a_new_one_reconnects(link: Path) -> Non
         be.close()
 
 
+#: Real time, run alone (deploy/test.sh): the board emulator's process ticks on its own
+#: clock with a 200 ms watchdog, which a fully loaded machine was seen to exceed.
+@pytest.mark.realtime
 def test_device_command_line_makes_the_link_and_removes_it(tmp_path: Path) -> None:
     link = tmp_path / "pendulab-furuta.tty"
     proc = subprocess.Popen(

@@ -77,6 +77,11 @@ KILL_ORDER = {
 KEYS = RigKeys("test")
 #: Ticks allowed between the loss becoming detectable and 0 V at the motors.
 SLACK_TICKS = 3
+#: The rig no faster than real time: a second of the test's waits is a second of the
+#: rig's (as for a lab's rig), and the loop in one process does not run five times that
+#: and fill the log for nothing. Lockstep all the same: a loaded machine slows it, and no
+#: tick is lost or late.
+LOCKSTEP_AT_REAL_TIME = "target_realtime_rate = 1.0"
 
 
 class Operator:
@@ -138,7 +143,7 @@ def rig(
     extra = f"{acquisition}[dashboard]\nport = {free_port()}\n"
     run = LauncherRun(
         directory, services=SERVICES, timing="lockstep", extra=extra,
-        processes=LAYOUTS[request.param],
+        processes=LAYOUTS[request.param], timing_extra=LOCKSTEP_AT_REAL_TIME,
     )  # fmt: skip
     run.layout = request.param  # type: ignore[attr-defined]
     try:

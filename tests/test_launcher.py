@@ -19,6 +19,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
+from harness import WALL_CLOCK_PACE
 from launching import ROOT, LauncherRun, pendulab_command, process_running
 from pendulab.app import launcher
 from pendulab.app.cli import main
@@ -289,7 +290,7 @@ def launch(tmp_path: Path) -> Iterator[Callable[..., LauncherRun]]:
     runs: list[LauncherRun] = []
 
     def start(*args: str) -> LauncherRun:
-        run = LauncherRun(tmp_path / f"run{len(runs)}", *args)
+        run = LauncherRun(tmp_path / f"run{len(runs)}", *args, timing_extra=WALL_CLOCK_PACE)
         runs.append(run)
         return run
 

@@ -20,7 +20,7 @@ from itertools import pairwise
 from pathlib import Path
 
 import pytest
-from harness import LAYOUTS, LOOP, RigProcesses, prezeroed, rearm_and_enter
+from harness import LAYOUTS, LOOP, WALL_CLOCK_PACE, RigProcesses, prezeroed, rearm_and_enter
 from pendulab.wire import messages as m
 from pendulab.wire.bus import alive_services
 
@@ -180,7 +180,10 @@ def test_a_clean_restart_resumes_the_rig_zeroed_and_armed_a_kill_does_not(
     tmp_path: Path,
 ) -> None:
     extra = prezeroed(tmp_path, (0.0, 0.0), 185.0, held=True)
-    with RigProcesses(tmp_path, extra_config=extra, processes=LAYOUTS["loop-process"]) as rig:
+    with RigProcesses(
+        tmp_path, extra_config=extra, processes=LAYOUTS["loop-process"],
+        timing_extra=WALL_CLOCK_PACE,
+    ) as rig:  # fmt: skip
         rig.start()
         states = rig.record(rig.keys.state, m.State)
         balance(rig)

@@ -19,7 +19,15 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
-from harness import CORE, SHIPPED, TRAVEL, RigProcesses, prezeroed, rearm_and_enter
+from harness import (
+    CORE,
+    SHIPPED,
+    TRAVEL,
+    WALL_CLOCK_PACE,
+    RigProcesses,
+    prezeroed,
+    rearm_and_enter,
+)
 from pendulab.wire import messages as m
 
 #: How far ahead of the status's tick a scripted run asks for its mode: time for the
@@ -242,7 +250,7 @@ def test_furuta_swings_up_within_20_s_and_holds_10_s(tmp_path: Path) -> None:
 
 def test_killed_controller_zeroes_the_motors_latched_until_rearm(tmp_path: Path) -> None:
     extra = prezeroed(tmp_path, (0.0, 0.0), 185.0, held=True)
-    with RigProcesses(tmp_path, extra_config=extra) as rig:
+    with RigProcesses(tmp_path, extra_config=extra, timing_extra=WALL_CLOCK_PACE) as rig:
         rig.start()
         actuators = rig.record(rig.keys.actuator, m.Actuator)
         requests = rig.record(rig.keys.request, m.Request)
@@ -273,7 +281,7 @@ def test_killed_controller_zeroes_the_motors_latched_until_rearm(tmp_path: Path)
 
 
 def test_bad_messages_on_every_key_are_dropped_and_counted(tmp_path: Path) -> None:
-    with RigProcesses(tmp_path) as rig:
+    with RigProcesses(tmp_path, timing_extra=WALL_CLOCK_PACE) as rig:
         rig.start()
         k = rig.keys
         bad = [
@@ -459,3 +467,32 @@ def test_two_scripted_lockstep_swing_ups_are_the_same_tick_for_tick(tmp_path: Pa
     u = [{r.tick: r.u for r in rec.since(0) if r.mode == "swingup" and r.tick <= last}
          for rec in requests]  # fmt: skip
     assert u[0] == u[1] and len(u[0]) == last - at + 1
+
+
+def test_a_lockstep_rig_at_a_target_realtime_rate_runs_no_faster_than_it(tmp_path: Path) -> None:
+    """``[timing] target_realtime_rate = 0.5``: lockstep, every tick kept, and over any
+    stretch at most half a second of the rig's time per second of the wall clock (by
+    the acquisition's own stamps; a tick late on the schedule lets the next one follow
+    at once, so a stretch may hold one tick more)."""
+    rate, target = 1000.0, 0.5
+    with RigProcesses(
+        tmp_path, rate=rate, processes=SHIPPED, timing_extra=f"target_realtime_rate = {target}"
+    ) as rig:
+        rig.start()
+        sensors = rig.record(rig.keys.sensors, m.Sensors)
+        t0 = time.monotonic()
+        time.sleep(2.0)
+        t1 = time.monotonic()
+        time.sleep(0.5)  # what was stamped before t1 has arrived
+        window = sorted(sensors.published(t0, t1), key=lambda hb: hb[1].tick)
+    ticks = [b.tick for _, b in window]
+    assert len(ticks) > 100 and ticks == list(range(ticks[0], ticks[-1] + 1))  # lockstep
+    wall_period = 1.0 / (rate * target)
+    stamps = [h.t for h, _ in window]
+    # Every stretch of the window, from each tick to the last: its ticks against the
+    # wall time between their stamps (a stamp is taken after the step, which costs
+    # well under a tenth of the 2 ms wall period here).
+    worst = max(
+        (len(ticks) - 1 - i) - (stamps[-1] - stamps[i]) / wall_period for i in range(len(ticks))
+    )
+    assert worst <= 1.5, f"{worst:.2f} ticks ahead of the target rate"

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 import reliability
 import zenoh
-from harness import RigProcesses, prezeroed
+from harness import WALL_CLOCK_PACE, RigProcesses, prezeroed
 from pendulab.wire import config as config_mod
 from pendulab.wire import messages as m
 from pendulab.wire import security
@@ -103,7 +103,10 @@ def test_the_policy_lets_each_identity_write_only_its_own_keys() -> None:
 
 def test_a_rogue_client_moves_nothing_and_is_logged(tmp_path: Path) -> None:
     extra = prezeroed(tmp_path, (0.0, 0.0), 0.0)
-    with RigProcesses(tmp_path, secure=True, extra_config=extra, operators=("alice",)) as rig:
+    with RigProcesses(
+        tmp_path, secure=True, extra_config=extra, operators=("alice",),
+        timing_extra=WALL_CLOCK_PACE,
+    ) as rig:  # fmt: skip
         rig.start(timeout=240.0)  # the controller designs its laws first
         endpoint = f"tcp/127.0.0.1:{rig.port}"
 
