@@ -837,20 +837,14 @@ class Loop:
                 # Advance when the command for the tick just published arrives.
                 self._await_command(sensors.tick, time.monotonic() + self.watchdog_s)
                 if target_rate > 0:
-                    # Not before the target rate's time for this tick; a tick that is
-                    # late on it moves the schedule on instead of hurrying the next.
-                    _sleep_until(next_deadline)
-                    next_deadline = max(next_deadline, time.monotonic() - wall_period)
-                    next_deadline += wall_period
+                    # Not before the target rate's time for this tick (ticks late on it
+                    # are no overruns: nothing real waits for a lockstep rig).
+                    next_deadline, _ = _paced(next_deadline, wall_period)
                 else:
                     next_deadline = time.monotonic() + period
             else:
-                _sleep_until(next_deadline)
-                now = time.monotonic()
-                if now - next_deadline > wall_period:
-                    self.overruns += int((now - next_deadline) / wall_period)
-                    next_deadline = now
-                next_deadline += wall_period
+                next_deadline, missed = _paced(next_deadline, wall_period)
+                self.overruns += missed
             last = sensors.tick
             tick = self._tick_then_flush if self.hold_observers else self._tick
             sensors = self.rt.cpu.call(tick, sensors.tick)  # type: ignore[assignment]
@@ -966,6 +960,21 @@ def _quiet_device_errors(kind: type[BaseException], exc: BaseException, tb: Any)
     naming the port and both sides, a traceback would add nothing."""
     if not _only_device_errors(exc):
         sys.__excepthook__(kind, exc, tb)
+
+
+def _paced(deadline: float, period: float) -> tuple[float, int]:
+    """Sleep until ``deadline``; the next deadline and the periods missed on the way.
+
+    A loop more than a period late takes its schedule up again from now instead of
+    hurrying through the periods it missed.
+    """
+    _sleep_until(deadline)
+    now = time.monotonic()
+    missed = 0
+    if now - deadline > period:
+        missed = int((now - deadline) / period)
+        deadline = now
+    return deadline + period, missed
 
 
 def _sleep_until(deadline: float) -> None:

@@ -64,7 +64,7 @@ CONFIG_ERRORS = [
     (
         "negative target rate",
         GOOD + "[timing]\ntarget_realtime_rate = -1.0\n",
-        "timing.target_realtime_rate must be in [0, 1000]",
+        "timing.target_realtime_rate = -1.0 is out of range: must be in [0, 1000]",
     ),
     ("inf timeout", GOOD + "[supervisor]\nstate_timeout_ms = inf\n", "state_timeout_ms must be"),
     ("start outside", GOOD + "[acquisition]\nstart_x = 0.3\n", "acquisition.start_x = 0.3"),

@@ -472,8 +472,8 @@ def test_two_scripted_lockstep_swing_ups_are_the_same_tick_for_tick(tmp_path: Pa
 def test_a_lockstep_rig_at_a_target_realtime_rate_runs_no_faster_than_it(tmp_path: Path) -> None:
     """``[timing] target_realtime_rate = 0.5``: lockstep, every tick kept, and over any
     stretch at most half a second of the rig's time per second of the wall clock (by
-    the acquisition's own stamps; a tick late on the schedule lets the next one follow
-    at once, so a stretch may hold one tick more)."""
+    the acquisition's own stamps, each taken after its tick's step, whose cost varies:
+    hence a tick and a half of slack)."""
     rate, target = 1000.0, 0.5
     with RigProcesses(
         tmp_path, rate=rate, processes=SHIPPED, timing_extra=f"target_realtime_rate = {target}"

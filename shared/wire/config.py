@@ -469,12 +469,6 @@ def _validate(cfg: RigConfig) -> RigConfig:
         )
     if not 1.0 <= cfg.timing.rate_hz <= 20_000.0:
         raise ConfigError(f"{where}: timing.rate_hz must be in [1, 20000]")
-    rate = cfg.timing.target_realtime_rate
-    if not (math.isfinite(rate) and 0.0 <= rate <= 1000.0):
-        raise ConfigError(
-            f"{where}: timing.target_realtime_rate must be in [0, 1000] "
-            f"(0: as fast as the services answer), got {rate!r}"
-        )
     if cfg.supervisor.pendulum_zeroing not in ("rest", "stops"):
         raise ConfigError(f"{where}: supervisor.pendulum_zeroing must be 'rest' or 'stops'")
     _validate_backend(cfg, where)
@@ -482,6 +476,9 @@ def _validate(cfg: RigConfig) -> RigConfig:
     checks: list[tuple[str, object, bool, str]] = [
         ("timing.max_message_age_ms", cfg.timing.max_message_age_ms,
          cfg.timing.max_message_age_ms >= 0, ">= 0 (0 disables the check)"),
+        ("timing.target_realtime_rate", cfg.timing.target_realtime_rate,
+         0 <= cfg.timing.target_realtime_rate <= 1000,
+         "in [0, 1000] (0: as fast as the services answer)"),
         ("acquisition.watchdog_ms", acq.watchdog_ms, 0 < acq.watchdog_ms <= 10_000,
          "in (0, 10000]"),
         ("acquisition.travel_x", acq.travel_x, 0 < acq.travel_x <= 10, "in (0, 10] m"),
