@@ -39,7 +39,7 @@ from pendulab.dashboard.model import (
 )
 from pendulab.dashboard.scene import FurutaScene, HBridgeScene, click_on_plane
 from pendulab.wire import messages as m
-from pendulab.wire.bus import MSGPACK, Counters, decode_counted
+from pendulab.wire.bus import Counters, decode_counted, operator_publisher
 from pendulab.wire.keys import ROOT, RigKeys, rig_of
 
 log = logging.getLogger("pendulab.dashboard")
@@ -137,8 +137,8 @@ class RigLink:
         with self._lock:
             pub = self._pubs.get(command)
             if pub is None:
-                pub = self._pubs[command] = self.session.declare_publisher(
-                    self.keys.operator(command), encoding=MSGPACK
+                pub = self._pubs[command] = operator_publisher(
+                    self.session, self.keys.operator(command)
                 )
             seq = self._seq[command] = self._seq.get(command, 0) + 1
             pub.put(m.encode(body, seq=seq, src="dashboard"))

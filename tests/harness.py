@@ -75,9 +75,12 @@ def matched_publisher(session: zenoh.Session, key: str, timeout: float = 10.0) -
     """A publisher on ``key`` once some subscriber matches it (or ``timeout`` passed).
 
     A put from a publisher that Zenoh has not yet routed to the subscriber is lost;
-    waiting for the match makes the first operator command count.
+    waiting for the match makes the first operator command count. The publisher blocks
+    rather than drops on a congested link: what a test sends is its input, and Zenoh's
+    default for a put (drop when the link's queue is full) lost most of a burst of bad
+    messages on a loaded machine before any service could count them.
     """
-    pub = session.declare_publisher(key)
+    pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
     deadline = time.monotonic() + timeout
     while not pub.matching_status.matching and time.monotonic() < deadline:
         time.sleep(0.02)

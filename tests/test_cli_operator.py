@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import zenoh
 from harness import SHIPPED, RigProcesses
 from pendulab.app.cli import operator_message
 from pendulab.plant.params import ParameterError
@@ -39,9 +40,14 @@ def test_op_changes_the_mode_and_refuses_bad_values(tmp_path: Path) -> None:
     with RigProcesses(tmp_path, services=services, processes=SHIPPED) as rig:
         # Every sample on the rig's keys, the CLI's commands among them, with its encoding.
         seen: dict[str, set[str]] = {}
-        sub = rig.session.declare_subscriber(
-            rig.keys.all, lambda s: seen.setdefault(str(s.key_expr), set()).add(str(s.encoding))
-        )
+        qos: dict[str, set[tuple[str, str]]] = {}
+
+        def record(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            seen.setdefault(key, set()).add(str(sample.encoding))
+            qos.setdefault(key, set()).add((str(sample.priority), str(sample.congestion_control)))
+
+        sub = rig.session.declare_subscriber(rig.keys.all, record)
         rig.start()
         hub = ["--connect", f"tcp/127.0.0.1:{rig.port}", "--rig-id", "test"]
         result = pendulab("op", *hub, "mode", "zeroing")
@@ -63,6 +69,10 @@ def test_op_changes_the_mode_and_refuses_bad_values(tmp_path: Path) -> None:
             assert key in seen, sorted(seen)
         assert rig.keys.operator("mode") in seen and rig.keys.operator("rearm") in seen
         assert {e for encodings in seen.values() for e in encodings} == {m.MEDIA_TYPE}, seen
+        # An operator's press blocks rather than drops on a congested link, ahead of data.
+        pressed = {q for key, got in qos.items() if "/operator/" in key for q in got}
+        wanted = (str(zenoh.Priority.INTERACTIVE_HIGH), str(zenoh.CongestionControl.BLOCK))
+        assert pressed == {wanted}, pressed
         for key in (rig.keys.state, rig.keys.status, rig.keys.params):
             replies = [r.ok for r in rig.session.get(key, timeout=5.0) if r.ok is not None]
             assert replies, key

@@ -541,12 +541,12 @@ def cmd_op(args: argparse.Namespace) -> int:
         return opened
     session, _ = opened
     from pendulab.app import deployment
-    from pendulab.wire.bus import MSGPACK
+    from pendulab.wire.bus import operator_publisher
 
     rig_id = args.rig_id or deployment.load_config(args.config, args.rig)[1].rig_id
     keys = RigKeys(rig_id)
     with session:
-        pub = session.declare_publisher(keys.operator(command), encoding=MSGPACK)
+        pub = operator_publisher(session, keys.operator(command))
         deadline = time.monotonic() + 3.0
         while not pub.matching_status.matching and time.monotonic() < deadline:
             time.sleep(0.02)

@@ -618,6 +618,21 @@ def health_message(
     )
 
 
+def operator_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A publisher for one operator command (the dashboard's buttons, ``pendulab op``).
+
+    An operator's press is rare and must arrive, an E-STOP above all: it blocks rather
+    than drops on a congested link (Zenoh's default for a put drops when the link's
+    queue is full) and goes ahead of bulk data at Zenoh's interactive priority.
+    """
+    return session.declare_publisher(
+        key,
+        encoding=MSGPACK,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        priority=zenoh.Priority.INTERACTIVE_HIGH,
+    )
+
+
 def query_latest(
     session: zenoh.Session, selector: str, *, timeout: float = 2.0
 ) -> list[tuple[str, bytes]]:
