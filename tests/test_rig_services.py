@@ -14,6 +14,7 @@ import math
 import signal
 import threading
 import time
+from collections import Counter
 from pathlib import Path
 
 import msgpack
@@ -160,10 +161,15 @@ def test_soft_limit_stops_a_controller_driving_into_a_wall(tmp_path: Path) -> No
         actuators = rig.record(rig.keys.actuator, m.Actuator)
         try:
             rearm_and_enter(rig, "simple")
-            wait_sim_time(states, 3.0, 60)
+            # Three seconds of the rig's time from the mode on, not from the first state
+            # recorded: a loaded machine can take that long to re-arm and switch mode, and
+            # the carriage would then have had no time to reach the limit.
+            entered = time.monotonic()
+            wait_sim_time(states, 3.0, 60, after=entered)
             status = rig.status()
             assert status.armed, status.fault  # stopped by the soft limit, not a fault
-            assert "+x" in status.soft_limits
+            reasons = Counter(a.reason for a in actuators.since(0))
+            assert "+x" in status.soft_limits, (status, states.last().x[3], reasons)
             x_at_limit = states.last().x[3]
             half, soft = TRAVEL[0] / 2, TRAVEL[0] / 2 * (1 - 2 * 0.05)
             assert soft - 0.03 < x_at_limit < half  # at the soft limit, short of the switch
