@@ -32,13 +32,16 @@ if [ ${#MISSING[@]} -gt 0 ] || [ ${#BARE[@]} -gt 0 ]; then
       "${BARE[@]}" >/dev/null
   fi
 fi
-# Two parts. First every test but the real-time ones, on one pytest-xdist worker per core
-# (a test file's tests on one worker, so its module fixtures stay together; each worker
-# hands out TCP ports from a block of its own, tests/harness.py). Then the real-time
+# Two parts. First every test but the real-time ones, on pytest-xdist workers, one more
+# than the cores: part of each test is waiting for its processes and sockets, and with
+# one worker per core the two cores here were 84 % busy (the part took 195 s; 173-177 s
+# with three workers, as long with four). A test file's tests run on one worker, so its
+# module fixtures stay together; each worker hands out TCP ports from a block of its
+# own, tests/harness.py. Then the real-time
 # tests (marker "realtime": the rig at its own rate, browsers driving it) alone, since
 # what they check is the machine's timing. Exit status 5 from a part means it selected
 # no test (a run of one file, say); the run fails if either part fails.
-WORKERS="${PENDULAB_TEST_WORKERS:-$(nproc)}"
+WORKERS="${PENDULAB_TEST_WORKERS:-$(( $(nproc) + 1 ))}"
 status=0
 .venv/bin/python -m pytest -m "not realtime" -n "$WORKERS" --dist loadfile "$@" || status=$?
 parallel=$status
