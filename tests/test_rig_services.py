@@ -38,8 +38,9 @@ from pendulab.wire import messages as m
 ENTRY_LEAD_TICKS = 400
 #: The wall time an entry tick is set ahead of the fastest rig [s]: a command's way to
 #: the supervisor and its status's to the controller, with room for a loaded machine
-#: (the margin :data:`ENTRY_LEAD_TICKS` gives a rig of every service alone).
-ENTRY_LEAD_S = 0.4
+#: (the margin :data:`ENTRY_LEAD_TICKS` gives a rig of every service alone; 0.4 s was
+#: too little in CI once, with three test workers on two cores).
+ENTRY_LEAD_S = 1.0
 #: The Furuta rig's control rate in these tests (harness.write_config).
 FURUTA_RATE_HZ = 200.0
 #: The tick the scripted swing-up starts at: 200 s of simulated time. Idle in lockstep
@@ -60,6 +61,13 @@ def entry_tick(rigs: list[RigProcesses]) -> int:
     now = [(time.monotonic(), rig.status().tick) for rig in rigs]
     rate = max((n - f) / (tn - tf) for (tf, f), (tn, n) in zip(first, now, strict=True))
     return max(n for _, n in now) + max(ENTRY_LEAD_TICKS, round(rate * ENTRY_LEAD_S))
+
+
+def waiting_or_entered(status: m.Status | None, at: int) -> bool:
+    """The supervisor holds a swing-up for tick ``at``, or has reached that tick in it."""
+    if status is None:
+        return False
+    return status.pending_tick == at or (status.mode == "swingup" and status.tick >= at)
 
 
 def states_between(states, first: int, last: int, timeout: float) -> list[tuple[float, m.State]]:
@@ -455,7 +463,10 @@ def test_two_scripted_lockstep_swing_ups_are_the_same_tick_for_tick(tmp_path: Pa
         for rig in rigs:
             rig.operator("mode", m.OperatorMode(mode="swingup", at_tick=at))
         for rig in rigs:
-            rig.wait_for(lambda r=rig: r.status().pending_tick == at, 10, "the entry to wait")
+            # Waiting for its tick, or past it already: on a loaded machine the lead can
+            # pass between two of these queries. Entered at the tick asked for, either
+            # way, is asserted below (the first swing-up request).
+            rig.wait_for(lambda r=rig: waiting_or_entered(r.status(), at), 10, "the entry to wait")
         last = at + round(seconds * FURUTA_RATE_HZ)
         runs = [states_between(s, at - 100, last, 120) for s in states]
         for rig in rigs:
