@@ -13,6 +13,7 @@ import numpy as np
 from pendulab.identify.diagnose.candidates import (
     Candidate,
     _information,
+    confirms,
     fit_candidate,
     moved_json,
 )
@@ -178,8 +179,7 @@ def diagnose(
                 f"held-out gain {cand.heldout_gain:6.1%}"
             )
     results.sort(key=lambda c: c.bic)
-    confirmed = [c for c in results if c.confirmed]
-    winner = confirmed[0] if confirmed else None
+    winner = choose_winner(results, reference, settings)
     # The winner's model carries the nominal parameters fitted with it.
     augmented = nominal
     if winner is not None:
@@ -209,6 +209,50 @@ def diagnose(
         seconds=time.perf_counter() - started,
         reference=reference,
     )
+
+
+def choose_winner(
+    ranked: list[Candidate], reference: dict[str, float], settings: Settings
+) -> Candidate | None:
+    """The confirmed candidate with the lowest BIC, unless one refused only against its
+    moved parameters alone explains the held-out part far better.
+
+    The test against the moved parameters alone (:func:`~pendulab.identify.diagnose.
+    candidates.fit_candidate`) keeps an effect from being named on the strength of the
+    nominal parameters fitted with it; an effect that moves none is not held to it. With
+    two effects in a run, a refitted gain alone can explain more than any one effect
+    does, and then every coupled candidate is refused while an uncoupled one that
+    explains far less is named (a Furuta run with arm friction and a delay: the delay
+    left 6.7 of held-out residual energy, `Ku` refitted alone 4.1, and a stiction 56.9
+    was named). So a candidate that passes every test against the nominal model but
+    that one overrules the winner when it removes the confirmation's own share
+    (:attr:`Settings.min_heldout_gain`) of the winner's held-out residual energy, by
+    more than the noise margin; of several, the one that leaves the least. ``ranked``
+    is sorted by BIC; the candidate named is returned marked confirmed.
+    """
+    confirmed = [c for c in ranked if c.confirmed]
+    if not confirmed:
+        return None
+    winner = confirmed[0]
+    refused_over_moved = [
+        c
+        for c in ranked
+        if not c.confirmed
+        and c.moved
+        and confirms(c.delta_bic, c.heldout_gain, c.heldout_removed_over_noise, settings)
+    ]
+    better = [
+        c
+        for c in refused_over_moved
+        if c.heldout_rss <= (1.0 - settings.min_heldout_gain) * winner.heldout_rss
+        and winner.heldout_rss - c.heldout_rss > settings.noise_factor * reference["noise_energy"]
+    ]
+    if not better:
+        return winner
+    chosen = min(better, key=lambda c: c.heldout_rss)
+    named = dataclasses.replace(chosen, confirmed=True)
+    ranked[ranked.index(chosen)] = named
+    return named
 
 
 def jsonable(value: Any) -> Any:
