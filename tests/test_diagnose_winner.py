@@ -1,5 +1,6 @@
-"""The diagnosis's choice among its candidates (``result.choose_winner``), on candidates
-made by hand: no fit, no run.
+"""The diagnosis's choices among its candidates (``result.choose_winner`` in a pass,
+``iterate.best_over_the_whole_run`` among a later pass's contenders refitted together),
+on candidates made by hand: no fit, no run.
 
 The numbers are those of a Furuta run with 0.02 N m of friction at the arm and a 20 ms
 delay (``bench/diagnose_accuracy.py``, seed 4036), first pass: the delay, fitted with
@@ -12,8 +13,17 @@ from __future__ import annotations
 
 from pendulab.identify.diagnose.candidates import Candidate
 from pendulab.identify.diagnose.data import Settings
+from pendulab.identify.diagnose.iterate import best_over_the_whole_run
 from pendulab.identify.diagnose.result import choose_winner
-from pendulab.plant.effects import ActuationDelay, InertiaMismatch, Stiction, ViscousDamping
+from pendulab.plant.effects import (
+    ActuationDelay,
+    CoulombFriction,
+    GainNonlinearity,
+    InertiaMismatch,
+    InputDeadband,
+    Stiction,
+    ViscousDamping,
+)
 
 REFERENCE = {"heldout_rss": 157.7, "noise_energy": 0.059}
 
@@ -72,3 +82,31 @@ def test_a_refused_candidate_that_fails_against_the_nominal_model_does_not_overr
         True, 10, 0.0, 0.1, {},
     )  # fmt: skip
     assert choose_winner([delay, stiction], tiny, Settings()) is stiction
+
+
+def joint(effect, train: float, heldout: float) -> Candidate:
+    """A later pass's contender refitted with the effects before it (hand-made)."""
+    return Candidate(
+        effect, 2, train, 1000, -900.0, -900.0, -800.0, heldout, 0.5, 50.0, True, 10,
+        0.0, 0.1, {},
+    )  # fmt: skip
+
+
+def test_fitted_together_the_whole_run_chooses_not_the_held_out_part_alone():
+    # Run 6018 (arm friction and a 20 ms delay), second pass, each refitted with the
+    # delay: the gain non-linearity at its bound leaves the least held-out residual, and
+    # nearly twice the friction's on the fitting part.
+    friction = joint(CoulombFriction("arm", 0.018), 0.473, 0.562)
+    nonlinear = joint(GainNonlinearity("amplifier", 2.0), 0.881, 0.462)
+    deadband = joint(InputDeadband("amplifier", 128.0), 0.704, 0.470)
+    stiction = joint(Stiction("arm", 0.008, 0.47), 0.636, 0.811)
+    assert best_over_the_whole_run([nonlinear, deadband, friction, stiction]) is friction
+
+
+def test_fitted_together_close_fits_are_told_apart_by_the_held_out_part():
+    # Tuning run 36: the dead band's fit of the fitting part a shade better, the
+    # friction's held-out residual clearly less.
+    friction = joint(CoulombFriction("arm", 0.02), 10.10, 6.1)
+    deadband = joint(InputDeadband("amplifier", 90.0), 10.00, 6.7)
+    assert best_over_the_whole_run([deadband, friction]) is friction
+    assert best_over_the_whole_run([]) is None

@@ -337,6 +337,17 @@ def _same(a: Candidate, b: Candidate) -> bool:
     return (a.effect.name, a.effect.location) == (b.effect.name, b.effect.location)
 
 
+def best_over_the_whole_run(contenders: list[Candidate]) -> Candidate | None:
+    """The contender that leaves the least residual energy over the whole run: the
+    fitting part (``rss``) and the held-out part (``heldout_rss``) together.
+
+    Each has passed the in-sample evidence. Where their in-sample fits are close the
+    held-out part, which none was fitted to, tells them apart; where they are not, the
+    fitting part's seven windows of an 8 s run outweigh the held-out part's three.
+    """
+    return min(contenders, key=lambda c: c.rss + c.heldout_rss) if contenders else None
+
+
 def fitted_together(d: Diagnosis, nominal: AugmentedModel, settings: Settings) -> Diagnosis:
     """A later pass with its best candidates refitted together with the effects found
     before them; the winner is the best of those that still pass the pass's tests.
@@ -351,11 +362,15 @@ def fitted_together(d: Diagnosis, nominal: AugmentedModel, settings: Settings) -
     the pass's winner) is refitted so (:func:`refit_jointly`: the effects, the nominal
     parameters they trade off against, the zero) and scored again against the same
     reference (the model of the pass before), with the same evidence, held-out gain
-    and noise margin. Of those that pass, the one that leaves the least held-out
-    residual wins (the part no candidate was fitted to: once fitted together, the
-    contenders' in-sample fits are close, and a dead band in a friction's place won
+    and noise margin. Of those that pass, the one that leaves the least residual
+    energy over the whole run, fitting and held-out parts together, wins, and its
+    jointly fitted model is the pass's model. Not BIC alone: once fitted together, the
+    contenders' in-sample fits can be close, and a dead band in a friction's place won
     on BIC by 56 while removing 33 % of the held-out residual against the friction's
-    39 %), and its jointly fitted model is the pass's model.
+    39 %. Not the held-out part alone either: its three windows of an 8 s run can favour
+    a contender that fits the other seven far worse (a gain non-linearity at its bound
+    leaving 0.462 of held-out residual against the friction's 0.562, and 0.881 of the
+    fitting part's against 0.473).
     """
     ranked = sorted(
         (c for c in d.candidates if c.delta_bic < -settings.evidence), key=lambda c: c.bic
@@ -379,9 +394,7 @@ def fitted_together(d: Diagnosis, nominal: AugmentedModel, settings: Settings) -
     contenders += [c for c in alone if c.delta_bic < -settings.evidence]
     rescored = {id(c): _rescored(c, d, nominal, settings) for c in contenders}
     held = [rescored[id(c)] for c in contenders if rescored[id(c)].confirmed]
-    # Each passed the in-sample evidence; fitted together, their in-sample fits are
-    # close, and the held-out part (not fitted) tells them apart.
-    winner = min(held, key=lambda c: c.heldout_rss) if held else None
+    winner = best_over_the_whole_run(held)
     # The report's table: one row per (effect, location), the winner's own form.
     shown = [rescored.get(id(c), c) for c in d.candidates]
     if winner is not None and any(winner is rescored.get(id(c)) for c in alone):
