@@ -268,6 +268,11 @@ def process_words(name: str) -> str:
     return name
 
 
+def sensors_since(recorder: Recorder, t0: float) -> list[m.Sensors]:
+    """The readings that arrived at or after ``t0``, in tick order."""
+    return sorted((b for _, b, _ in items_since(recorder, t0)), key=lambda s: s.tick)
+
+
 def first_zero_applied(sensors: list[m.Sensors], after_tick: int) -> m.Sensors | None:
     """The first reading after ``after_tick`` whose applied voltages are 0 V."""
     for s in sensors:
@@ -345,8 +350,31 @@ def test_kill_9_of_each_service_during_inverted_balance(rig: LauncherRun) -> Non
                 else:
                     last = last_tick(balance.states, killed_at + 0.05)
                     limit, detect = 1, "the supervisor's state timeout"
+                # In lockstep the acquisition waits for the dead service's answer for its
+                # watchdog time stretched (20 ms x 100 = 2 s) before it trips, and the
+                # restarted supervisor can say "latched" sooner than that: wait for the
+                # readings of the tick after, not a fixed second.
+                try:
+                    wait(
+                        lambda t0=killed_at, after=last: (
+                            first_zero_applied(sensors_since(balance.sensors, t0), after)
+                            is not None
+                        ),
+                        30,
+                        f"0 V at the motors after the {name} died",
+                        run,
+                    )
+                except AssertionError:
+                    readings = sensors_since(balance.sensors, killed_at)
+                    raise AssertionError(
+                        f"no 0 V reading after the {name} died: last tick {last}; "
+                        f"{len(readings)} readings since, the first "
+                        + str([(r.tick, r.applied, r.watchdog_tripped) for r in readings[:8]])
+                    ) from None
+                time.sleep(0.5)  # and what the motors were given after it
+                readings = sensors_since(balance.sensors, killed_at)
                 zero = first_zero_applied(readings, last)
-                assert zero is not None, f"no 0 V reading after the {name} died"
+                assert zero is not None
                 # The loss is detectable `limit` ticks after the last message (the next
                 # tick needs it; a controller's last request may serve two more); 0 V at
                 # the motors at most SLACK_TICKS later.
