@@ -318,9 +318,7 @@ def test_kill_9_of_each_service_during_inverted_balance(rig: LauncherRun) -> Non
             # Everything the motors were given from the trip on, and a second after the
             # service is back: 0 V, and the supervisor's commands unarmed.
             time.sleep(1.0)
-            readings = sorted(
-                (b for _, b, _ in items_since(balance.sensors, killed_at)), key=lambda s: s.tick
-            )
+            readings = sensors_since(balance.sensors, killed_at)
             if name in ("acquisition", "loop"):
                 # The emulated rig dies with it. The new one starts at 0 V, and the
                 # supervisor keeps it there (latched) and forgets the zeroing.
