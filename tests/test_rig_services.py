@@ -48,6 +48,10 @@ FURUTA_RATE_HZ = 200.0
 #: about 1 000), so the rig is there a few seconds after zeroing, and well ahead of
 #: where it is when the command goes out.
 FURUTA_ENTRY_TICK = 40_000
+#: ``[timing]`` for two lockstep rigs that run one script at once: twice real time (400
+#: ticks a second at :data:`FURUTA_RATE_HZ`), below what every service alone reaches
+#: idle, so that both keep one pace.
+SCRIPTED_PACE = "target_realtime_rate = 2.0"
 
 
 def entry_tick(rigs: list[RigProcesses]) -> int:
@@ -438,7 +442,11 @@ def test_two_scripted_lockstep_swing_ups_are_the_same_tick_for_tick(tmp_path: Pa
     same in both runs, bit for bit. One rig runs every service alone, the other the
     shipped layout (the loop in one process, its messages delivered locally), so the
     runs being the same also says the layouts are the same rig. Both run at once, so
-    that one entry tick lies ahead of both.
+    that one entry tick lies ahead of both, and at one pace (:data:`SCRIPTED_PACE`):
+    unpaced, the loop in one process ran 20 times as fast as every service alone, the
+    entry tick set a second ahead of it was half a minute ahead of the other, and the
+    fast rig's states of the entry had left the recorder's window by the time the slow
+    one got there.
     """
     seconds = 3.0
     with contextlib.ExitStack() as stack:
@@ -446,7 +454,11 @@ def test_two_scripted_lockstep_swing_ups_are_the_same_tick_for_tick(tmp_path: Pa
         for name, layout in (("per-service", {}), ("loop-process", SHIPPED)):
             (tmp_path / name).mkdir()
             rigs.append(
-                stack.enter_context(RigProcesses(tmp_path / name, rig="furuta", processes=layout))
+                stack.enter_context(
+                    RigProcesses(
+                        tmp_path / name, rig="furuta", processes=layout, timing_extra=SCRIPTED_PACE
+                    )
+                )
             )
         for rig in rigs:
             rig.start(wait=False)
