@@ -37,13 +37,14 @@ fi
 # one worker per core the two cores here were 84 % busy (the part took 195 s; 173-177 s
 # with three workers, as long with four). A test file's tests run on one worker, so its
 # module fixtures stay together; each worker hands out TCP ports from a block of its
-# own, tests/harness.py. Then the real-time
-# tests (marker "realtime": the rig at its own rate, browsers driving it) alone, since
+# own, tests/harness.py. The files go out longest first (tests/conftest.py), in that
+# order, not xdist's by number of tests. Then the real-time tests (marker "realtime": the rig at its own rate, browsers driving it) alone, since
 # what they check is the machine's timing. Exit status 5 from a part means it selected
 # no test (a run of one file, say); the run fails if either part fails.
 WORKERS="${PENDULAB_TEST_WORKERS:-$(( $(nproc) + 1 ))}"
 status=0
-.venv/bin/python -m pytest -m "not realtime" -n "$WORKERS" --dist loadfile "$@" || status=$?
+.venv/bin/python -m pytest -m "not realtime" -n "$WORKERS" --dist loadfile --no-loadscope-reorder \
+  "$@" || status=$?
 parallel=$status
 status=0
 .venv/bin/python -m pytest -m realtime "$@" || status=$?
