@@ -204,7 +204,11 @@ class Balance:
                 f"last request {self.requests.last()}"
             ) from None
         op.send("disturbance", m.OperatorDisturbance(kind="release"))
-        time.sleep(2.0)
+        # A second of balance, let go (the rig's second: real-time pace). Unheld and
+        # unbalanced, the pendulum falls from 0.1 rad past 0.35 rad in a tenth of that
+        # (cosh(w t) = 3.5 from rest, w = sqrt(m_p g l_p / J_p) = 31 rad/s with the
+        # shipped hbridge-thesis set; 9.8 rad/s, 0.2 s, with hbridge-physical's J_p).
+        time.sleep(1.0)
         assert self.upright(0.35), f"not balancing: {self.states.last()}; {self.status()}"
         status = self.status()
         assert status is not None and status.mode == "inverted" and status.armed, status
