@@ -17,10 +17,11 @@ and the acquisition's watchdog rightly trips on their age (seen in CI); that lay
 behaviour here is an open problem, not a tested promise.
 
 Real time at 1 kHz with the soak's 1 s watchdogs (``tests/soak.py``), the logger stopped
-for 20 s: the sockets' buffers take about 10 s of the rig's messages before a link is
+for 15 s: the sockets' buffers take about 10 s of the rig's messages before a link is
 full. Measured with ``congestion = "block"`` instead, the same run tripped the
-acquisition's watchdog about 10 s into the stop, which is what this test would catch.
-The figures go to the reliability record.
+acquisition's watchdog about 10 s into a 20 s stop, and with the 15 s stop the
+supervisor latched "state stale for 5001.6 ms": what this test catches. The figures go
+to the reliability record.
 """
 
 from __future__ import annotations
@@ -40,9 +41,9 @@ pytestmark = pytest.mark.realtime
 
 RATE_HZ = 1000.0
 WATCHDOG_MS = 1000.0
-#: Long enough to fill the links' buffers at 1 kHz (about 10 s here) and then Zenoh's
-#: wait_before_close (5 s) for a blocked link.
-STOP_S = 20.0
+#: Long enough to fill the links' buffers at 1 kHz (about 10 s here) and to wait out
+#: Zenoh's wait_before_close (5 s) for a blocked link.
+STOP_S = 15.0
 
 
 def test_a_stopped_logger_does_not_stop_the_loop(tmp_path: Path) -> None:
