@@ -253,7 +253,10 @@ class SupervisorShell:
         with self.mutex:
             if self.closed:
                 return
-            self.sup.on_request(request)
+            if header is None:  # no header known (a bench calling the shell)
+                self.sup.on_request(request)
+            else:
+                self.sup.on_request(request, header.seq, header.src)
             if self.pending is not None and self.sup.has_request():
                 self._publish_actuator()
 

@@ -12,8 +12,9 @@ issue asks of it:
 
 * the motors are at 0 V within 3 ticks of the loss being detectable: the acquisition's
   watchdog for a lost supervisor, the supervisor's state timeout for a lost estimator
-  or acquisition, its request age for a lost controller; the logger and the dashboard
-  are no part of the loop, and the pendulum goes on balancing without them;
+  or acquisition, its request age (or the restart) for a lost controller; the logger
+  and the dashboard are no part of the loop, and the pendulum goes on balancing
+  without them;
 * nothing moves until an explicit re-arm: every command applied after the trip is 0 V,
   also after the service is back;
 * the launcher restarts the service after its first back-off delay (0.5 s);
@@ -348,7 +349,10 @@ def test_kill_9_of_each_service_during_inverted_balance(rig: LauncherRun) -> Non
                     limit, detect = 1, "the acquisition's watchdog"
                 elif name == "controller":
                     last = last_tick(balance.requests, killed_at + 0.05)
-                    limit, detect = REQUEST_AGE_TICKS + 1, "the supervisor's request age limit"
+                    # Or its restart, if the new one answers within the stretched waits
+                    # of those ticks (the supervisor's "controller restarted").
+                    limit = REQUEST_AGE_TICKS + 1
+                    detect = "the supervisor's request age limit or the controller's restart"
                 else:
                     last = last_tick(balance.states, killed_at + 0.05)
                     limit, detect = 1, "the supervisor's state timeout"

@@ -558,3 +558,35 @@ def test_a_later_request_an_estop_or_a_trip_cancels_a_pending_mode(
         b.sup.epoch = None
         b.step()
         b.zero()
+
+
+def test_a_controller_that_restarts_in_its_mode_trips_and_one_in_idle_does_not(
+    zeroed_bench: Bench,
+) -> None:
+    """A request whose sequence number starts again (a restarted controller, passed on
+    by the order check as newer) trips the rig in a mode the controller commands."""
+    b = zeroed_bench
+    sup = b.sup
+    assert sup.mode == "idle" and sup.armed
+    # In idle a restart is only noted: the controller commands nothing there.
+    sup.on_request(Request(tick=sup.tick, u=(0.0, 0.0), mode="idle"), 500, "controller")
+    sup.on_request(Request(tick=sup.tick, u=(0.0, 0.0), mode="idle"), 1, "controller")
+    assert sup.armed and not sup.fault
+    assert sup.request_mode("simple")
+    for seq in range(2, 12):  # the controller takes the mode, numbering on
+        b.step(None)
+        sup.on_request(Request(tick=sup.tick, u=(0.5, 0.5), mode="simple"), seq, "controller")
+        sup.command(b.now)
+    assert sup.armed and sup.mode == "simple"
+    # Another publisher numbers on its own: no restart of this one.
+    sup.on_request(Request(tick=sup.tick, u=(0.5, 0.5), mode="simple"), 1, "controller-2")
+    assert sup.armed
+    # The controller again from 1: latched, 0 V, and nothing until a re-arm.
+    sup.on_request(Request(tick=sup.tick, u=(0.5, 0.5), mode="simple"), 1, "controller")
+    assert not sup.armed and sup.fault == "controller restarted (was simple): re-arm to continue"
+    u, _ = sup.command(b.now)
+    assert np.all(u == 0)
+    sup.on_request(Request(tick=sup.tick, u=(0.5, 0.5), mode="simple"), 2, "controller")
+    assert sup.mode == "fault" and np.all(sup.command(b.now)[0] == 0)
+    sup.rearm()
+    assert sup.armed and sup.mode == "idle"

@@ -182,6 +182,8 @@ class Supervisor:
     state: State | None = None
     state_time: float = -math.inf
     _requests: dict[int, Request] = field(default_factory=dict)
+    #: The last sequence number of each publisher of requests (its header's ``src``).
+    _request_seqs: dict[str, int] = field(default_factory=dict)
     tick: int = -1
     epoch: int | None = None
     changes: int = 0
@@ -466,15 +468,30 @@ class Supervisor:
             self.request_mode(self.pending_mode)
         return True
 
-    def on_request(self, request: Request) -> None:
-        """Take a controller request.
+    def on_request(self, request: Request, seq: int | None = None, src: str = "") -> None:
+        """Take a controller request (its header's ``seq`` and ``src``, when known).
 
         Requests are kept by tick for a few ticks: the controller may answer tick
         ``k + 1`` before this supervisor has read state ``k + 1``, and the request for
         ``k`` must not be lost to it. Requests ahead of the latest state are kept up to
         :data:`REQUEST_LEAD_TICKS`: a controller reads the same states and may run
         that far ahead while this supervisor works through a burst of them.
+
+        A publisher whose sequence numbers start again has restarted (the order check
+        before this one passes such a message only with a newer timestamp). A
+        controller that restarts in a mode the controller commands trips the rig: its
+        laws start afresh (filters, the swing-up's phase), and a restart is a fault until
+        an explicit re-arm, as a restarted supervisor's is. In real time the silence of
+        the restart trips it first (:attr:`SafetySettings.max_request_age`); in lockstep the
+        waits for a request are stretched (``config.LOCKSTEP_MIN_REQUEST_WAIT``) and a
+        controller back within three of them (1.1 s here) would otherwise go unseen.
         """
+        if seq is not None:
+            last = self._request_seqs.get(src)
+            self._request_seqs[src] = seq
+            if last is not None and seq <= last and self.needs_request:
+                self.trip(f"controller restarted (was {self.mode}): re-arm to continue")
+                return
         if request.tick < self.tick - self.settings.max_request_age - 8:
             return  # older than any the command could use (:meth:`_prune_requests`)
         self._requests[request.tick] = request
