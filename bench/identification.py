@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 from pendulab.identify import furuta as ifu
 from pendulab.identify import motor as im
+from pendulab.identify import motor_experiment as ime
 from pendulab.identify import pendulum as ip
 from pendulab.plant import params
 
@@ -31,7 +32,7 @@ def motor_case(motor: int) -> Case:
     truth = im.MotorParams.from_hbridge(params.load("hbridge-thesis"), motor)
 
     def emulate() -> Any:
-        return im.emulate_motor_experiment(truth, im.MotorProtocol())
+        return ime.emulate_motor_experiment(truth, ime.MotorProtocol())
 
     def identify(run: Any) -> Any:
         return im.identify_motor(run, J=truth.J, anchor=("R", truth.R, 0.01))

@@ -24,7 +24,7 @@ import statistics
 import time
 
 import numpy as np
-from pendulab.sensing import speed
+from pendulab.sensing import speed, speed_evaluation
 from pendulab.sensing.encoders import QuadratureEncoder
 
 SAMPLE_RATE = 20000.0
@@ -46,14 +46,14 @@ def tiered_profile(duration: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
 
 
 def accuracy_table() -> None:
-    t, omega = speed.thesis_speed_profile()
+    t, omega = speed_evaluation.thesis_speed_profile()
     encoder = QuadratureEncoder(seed=0)
     print("## (a) Thesis test: 0-500 rpm profile, 10 s at 20 kHz, 1 ms ticks\n")
     print("| estimator | mean rel. error % | sigma % | RMS rad/s | max rad/s | lag ms |")
     print("|---|---:|---:|---:|---:|---:|")
     print("| hybrid, thesis sec. 3.5 | 3.1 | 3.5 | - | - | - |")
     for name in speed.ESTIMATOR_NAMES:
-        r = speed.evaluate(name, t, omega, encoder)
+        r = speed_evaluation.evaluate(name, t, omega, encoder)
         print(
             f"| {name} | {100 * r['mean_relative_error']:.2f} | "
             f"{100 * r['std_relative_error']:.2f} | {r['rms_error']:.3f} | "
@@ -61,8 +61,8 @@ def accuracy_table() -> None:
         )
 
     scenarios: list[tuple[str, tuple[np.ndarray, np.ndarray], int]] = [
-        *[(f"seed {s}", speed.thesis_speed_profile(seed=s), s) for s in (1, 2, 3, 4)],
-        ("0.5-5 Hz band", speed.thesis_speed_profile(seed=3, band=(0.5, 5.0)), 3),
+        *[(f"seed {s}", speed_evaluation.thesis_speed_profile(seed=s), s) for s in (1, 2, 3, 4)],
+        ("0.5-5 Hz band", speed_evaluation.thesis_speed_profile(seed=3, band=(0.5, 5.0)), 3),
         ("tiered steps", tiered_profile(), 0),
     ]
     print("\nMean relative error % (lag ms) on other profiles and code wheels:\n")
@@ -71,7 +71,7 @@ def accuracy_table() -> None:
     for name in speed.ESTIMATOR_NAMES:
         cells = []
         for _, (ts, ws), seed in scenarios:
-            r = speed.evaluate(name, ts, ws, QuadratureEncoder(seed=seed))
+            r = speed_evaluation.evaluate(name, ts, ws, QuadratureEncoder(seed=seed))
             cells.append(f"{100 * r['mean_relative_error']:.2f} ({1e3 * r['lag']:.1f})")
         print(f"| {name} | " + " | ".join(cells) + " |")
 
@@ -79,11 +79,11 @@ def accuracy_table() -> None:
     print("| estimator | floor 10 rpm | floor 25 rpm (used) | floor 50 rpm | w > 25 rpm only |")
     print("|---|---:|---:|---:|---:|")
     for name in ("hybrid", "tracking"):
-        r = speed.evaluate(name, t, omega, encoder)
+        r = speed_evaluation.evaluate(name, t, omega, encoder)
         est, truth = r["estimate"], r["truth"]
         cells = []
         for floor in (10.0, 25.0, 50.0):
-            rel = speed.relative_error(est, truth, floor * speed.RPM)
+            rel = speed_evaluation.relative_error(est, truth, floor * speed.RPM)
             cells.append(f"{100 * rel.mean():.2f} / {100 * rel.std():.2f}")
         fast = np.abs(truth) > 25.0 * speed.RPM
         rel = np.abs(est[fast] - truth[fast]) / np.abs(truth[fast])
@@ -115,7 +115,7 @@ def low_speed_table() -> None:
         cells = []
         for _, t, omega, kind, t_from, t_to in cases:
             estimator = speed.make_speed_estimator(name, encoder.counts_per_rev)
-            t_tick, est, truth = speed.simulate(estimator, t, omega, encoder)
+            t_tick, est, truth = speed_evaluation.simulate(estimator, t, omega, encoder)
             window = (t_tick >= t_from) & (t_tick < t_to)
             err = (est[window] - truth[window]) / speed.RPM
             value = np.max(np.abs(err)) if kind == "max" else np.sqrt(np.mean(err**2))
@@ -126,9 +126,9 @@ def low_speed_table() -> None:
 def three_encoder_ticks(n_ticks: int) -> tuple[np.ndarray, list[np.ndarray]]:
     """Sample times and three encoders' counts for ``n_ticks`` ticks (plus a warm-up one)."""
     duration = (n_ticks + 1) * TICK
-    t, omega = speed.thesis_speed_profile(duration, seed=6)
+    t, omega = speed_evaluation.thesis_speed_profile(duration, seed=6)
     counts = [
-        QuadratureEncoder(seed=s).counts(speed.integrate_speed(t, omega * f))
+        QuadratureEncoder(seed=s).counts(speed_evaluation.integrate_speed(t, omega * f))
         for s, f in ((1, 1.0), (2, -0.7), (3, 0.2))
     ]
     return t, counts

@@ -418,14 +418,16 @@ def make_backend(rt: Runtime) -> Backend:
     emulator_class: Any = HBridgeEmulator if cfg.rig == "hbridge" else FurutaEmulator
     if augment_tables:
         # A parameter file written by `pendulab diagnose` (or by hand) with effects of the
-        # library switched on: the emulated rig runs them (shared/sensing/augmented.py).
+        # library switched on: the emulated rig runs them
+        # (shared/sensing/augmented.py, shared/sensing/augmented_emulators.py).
         from pendulab.sensing import augmented as augment
+        from pendulab.sensing.augmented_emulators import emulator_for
 
         model = augment.load_model(cfg.params_name, rig=cfg.rig)
         p = model.params
 
         def emulator_class(_params: Any, **kwargs: Any) -> Any:
-            return augment.emulator_for(model, **kwargs)
+            return emulator_for(model, **kwargs)
 
         rt.log.info(
             "emulating with %s", ", ".join(type(e).__name__ for e in model.effects) or "none"

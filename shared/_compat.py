@@ -53,10 +53,15 @@ MOVED: dict[str, str] = {
 }
 
 
-#: Old modules whose names now live in several modules: the first is the old name's
-#: module; a name it lacks is looked up in the others.
+#: Old modules whose names now live in several modules, looked up in order. The
+#: emulators left ``sensing.augmented`` later, whose own deprecated alias would warn a
+#: second time: they are looked up first.
 SPLIT: dict[str, tuple[str, ...]] = {
-    "pendulab.augment": ("pendulab.sensing.augmented", "pendulab.identify.simulate"),
+    "pendulab.augment": (
+        "pendulab.sensing.augmented_emulators",
+        "pendulab.sensing.augmented",
+        "pendulab.identify.simulate",
+    ),
 }
 
 

@@ -17,8 +17,6 @@ from pendulab.plant.params import ParameterError
 from pendulab.sensing import augmented as augment
 from pendulab.sensing.augmented import (
     ActuationDelay,
-    AugmentedFurutaEmulator,
-    AugmentedHBridgeEmulator,
     AugmentedModel,
     Backlash,
     CoulombFriction,
@@ -28,6 +26,11 @@ from pendulab.sensing.augmented import (
     InputSaturation,
     Stiction,
     ViscousDamping,
+)
+from pendulab.sensing.augmented_emulators import (
+    AugmentedFurutaEmulator,
+    AugmentedHBridgeEmulator,
+    emulator_for,
 )
 from pendulab.sensing.emulator import (
     FurutaEmulator,
@@ -327,7 +330,7 @@ def test_hbridge_emulator_with_effects_runs_inside_the_rig() -> None:
     with pytest.raises(ValueError, match="first-order motors only"):
         AugmentedHBridgeEmulator(p, motor_model="second")
     with pytest.raises(ValueError, match="no emulator"):
-        augment.emulator_for(nominal("pendulum"))
+        emulator_for(nominal("pendulum"))
 
 
 def test_recorded_runs_are_quantised_by_the_encoders() -> None:

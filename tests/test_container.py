@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import zenoh
 from harness import free_port
-from pendulab.app import launcher
+from pendulab.app import launcher, supervision
 from pendulab.services._runtime import Runtime
 from pendulab.services.acquisition import LatencyStats
 from pendulab.wire import bus as bus_mod
@@ -418,26 +418,26 @@ def test_the_shipped_single_machine_deployments_run_the_loop_in_one_process() ->
 
 
 def test_a_process_is_alive_once_all_its_components_are_and_lost_when_one_goes() -> None:
-    record = launcher.ServiceRecord("loop", components=tuple(LOOP))
+    record = supervision.ServiceRecord("loop", components=tuple(LOOP))
     record.started(pid=10, now=0.0)
     for name in LOOP[:-1]:
         assert not record.component_token(name, True, 1.0)
-        assert record.phase is launcher.Phase.STARTING
+        assert record.phase is supervision.Phase.STARTING
     assert record.component_token(LOOP[-1], True, 1.5)
-    assert record.phase is launcher.Phase.ALIVE
+    assert record.phase is supervision.Phase.ALIVE
     assert record.component_token("controller", False, 2.0)
-    assert record.phase is launcher.Phase.LOST
+    assert record.phase is supervision.Phase.LOST
     action = record.due(2.0 + record.timeouts.liveliness_grace)
-    assert action is not None and action.kind is launcher.ActionKind.TERMINATE
+    assert action is not None and action.kind is supervision.ActionKind.TERMINATE
     # A new process starts with no token counted.
     record.exited(-9, 6.0)
     record.started(pid=11, now=7.0)
     assert not record.component_token("acquisition", True, 7.5)
-    assert record.phase is launcher.Phase.STARTING
+    assert record.phase is supervision.Phase.STARTING
 
 
 def test_the_status_shows_each_component_of_a_process() -> None:
-    record = launcher.ServiceRecord("loop", components=("acquisition", "supervisor"))
+    record = supervision.ServiceRecord("loop", components=("acquisition", "supervisor"))
     record.started(pid=42, now=0.0)
     record.component_token("acquisition", True, 1.0)
     health = m.Health(
@@ -445,7 +445,7 @@ def test_the_status_shows_each_component_of_a_process() -> None:
         dropped={}, info={"cpu_us_per_tick": 41.7},
     )  # fmt: skip
     record.record_health(health, 1.0, "acquisition")
-    lines = launcher.format_status([record], now=2.0)
+    lines = supervision.format_status([record], now=2.0)
     assert lines[0].split()[:4] == ["loop", "starting", "pid", "42"]
     assert "components acquisition,supervisor" in lines[0]
     assert "acquisition" in lines[1] and "1000 ticks/s" in lines[1] and "cpu 42 us/tick" in lines[1]

@@ -158,7 +158,8 @@ def test_emulate_and_run_exclude_each_other(capsys: pytest.CaptureFixture[str]) 
 def test_motor_from_a_recorded_hbridge_csv(
     capsys: pytest.CaptureFixture[str], tmp_path: Path
 ) -> None:
-    from pendulab.identify.motor import QUICK_PROTOCOL, MotorParams, emulate_motor_experiment
+    from pendulab.identify.motor import MotorParams
+    from pendulab.identify.motor_experiment import QUICK_PROTOCOL, emulate_motor_experiment
 
     truth = MotorParams.from_hbridge(params.load("hbridge-thesis"), 2)
     rec = emulate_motor_experiment(truth, QUICK_PROTOCOL)

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from pendulab.identify.fitting import IdentificationError
 from pendulab.identify.furuta import (
     PUBLISHED_EKF,
     PUBLISHED_KU_PER_8BIT_STEP,
@@ -27,7 +28,6 @@ from pendulab.identify.furuta import (
     reject_jumps,
     zero_phase_low_pass,
 )
-from pendulab.identify.motor import IdentificationError
 from pendulab.plant import furuta, params
 from pendulab.sensing.estimation import low_pass_coefficient
 

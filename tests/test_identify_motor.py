@@ -6,25 +6,26 @@ import math
 
 import numpy as np
 import pytest
+from pendulab.identify.fitting import IdentificationError, sample_period
 from pendulab.identify.motor import (
-    QUICK_PROTOCOL,
     TABLE_4_4_1,
     TABLE_4_4_3,
     TABLE_4_4_4,
-    IdentificationError,
     MotorParams,
-    MotorProtocol,
     MotorRun,
     Prototype,
-    emulate_motor_experiment,
     fit_motor_parameters,
     identify_motor,
     motor_response,
     position_step_shape,
     prototype_of,
-    sample_period,
     segment_run,
     speed_step_shape,
+)
+from pendulab.identify.motor_experiment import (
+    QUICK_PROTOCOL,
+    MotorProtocol,
+    emulate_motor_experiment,
 )
 from pendulab.plant import params
 from scipy import signal

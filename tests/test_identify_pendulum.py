@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from pendulab.identify.motor import IdentificationError
+from pendulab.identify.fitting import IdentificationError
 from pendulab.identify.pendulum import (
     MODELS,
     HBridgeRun,

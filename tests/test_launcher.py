@@ -23,7 +23,8 @@ from harness import WALL_CLOCK_PACE
 from launching import ROOT, LauncherRun, pendulab_command, process_running
 from pendulab.app import launcher
 from pendulab.app.cli import main
-from pendulab.app.launcher import (
+from pendulab.app.launcher import plan_services
+from pendulab.app.supervision import (
     ActionKind,
     Phase,
     RestartPolicy,
@@ -31,7 +32,6 @@ from pendulab.app.launcher import (
     Timeouts,
     describe_exit,
     format_status,
-    plan_services,
 )
 from pendulab.wire.config import ConfigError, from_mapping
 from pendulab.wire.messages import Health

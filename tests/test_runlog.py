@@ -12,16 +12,14 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 from pendulab.app.cli import main as cli_main
+from pendulab.logs.csv_export import FURUTA_ARM_COUNTS_PER_REV, HBRIDGE_COUNTS_PER_REV, export_csv
 from pendulab.logs.runlog import (
-    FURUTA_ARM_COUNTS_PER_REV,
-    HBRIDGE_COUNTS_PER_REV,
     MESSAGE_ENCODING,
     METADATA_NAME,
     RunLogError,
     RunRecorder,
     RunWriter,
     SequenceTracker,
-    export_csv,
     find_runs,
     latest_run,
     parse_part_name,

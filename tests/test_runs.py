@@ -8,7 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pendulab.logs.runlog import FURUTA_ARM_COUNTS_PER_REV, HBRIDGE_COUNTS_PER_REV, RunRecorder
+from pendulab.logs.csv_export import FURUTA_ARM_COUNTS_PER_REV, HBRIDGE_COUNTS_PER_REV
+from pendulab.logs.runlog import RunRecorder
 from pendulab.logs.runs import (
     INPUT_CHANNELS,
     MEASURED_CHANNELS,

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from pendulab.sensing import speed
+from pendulab.sensing import speed, speed_evaluation
 from pendulab.sensing.encoders import QuadratureEncoder
 from pendulab.sensing.speed import (
     DEFAULT_ESTIMATOR,
@@ -32,15 +32,15 @@ def estimate(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(tick times, estimates, truth) for a profile read by a seeded 2000-count encoder."""
     estimator = make_speed_estimator(name, CPR, **options)
-    return speed.simulate(estimator, t, omega, QuadratureEncoder(seed=seed))
+    return speed_evaluation.simulate(estimator, t, omega, QuadratureEncoder(seed=seed))
 
 
 @pytest.fixture(scope="module")
 def thesis_results() -> dict[str, dict]:
     """Every estimator on the default 10 s thesis profile (sec. 3.5)."""
-    t, omega = speed.thesis_speed_profile()
+    t, omega = speed_evaluation.thesis_speed_profile()
     encoder = QuadratureEncoder(seed=0)
-    return {name: speed.evaluate(name, t, omega, encoder) for name in ESTIMATOR_NAMES}
+    return {name: speed_evaluation.evaluate(name, t, omega, encoder) for name in ESTIMATOR_NAMES}
 
 
 # --- registry ------------------------------------------------------------------------
@@ -70,9 +70,9 @@ def test_invalid_parameters_are_rejected() -> None:
         make_speed_estimator("hybrid", 0)
     with pytest.raises(ValueError):
         make_speed_estimator("tracking", CPR, jerk_psd=0.0)
-    t, omega = speed.thesis_speed_profile(0.1)
+    t, omega = speed_evaluation.thesis_speed_profile(0.1)
     with pytest.raises(ValueError, match="whole number"):
-        speed.evaluate("hybrid", t, omega, QuadratureEncoder(), tick=1.03e-3)
+        speed_evaluation.evaluate("hybrid", t, omega, QuadratureEncoder(), tick=1.03e-3)
 
 
 # --- constant speed --------------------------------------------------------------------
@@ -138,7 +138,7 @@ def test_sign_changes(name: str) -> None:
     else:
         assert wrong_sign == 0
     if name in ("hybrid", "tracking"):
-        assert np.mean(speed.relative_error(est, truth)) < 0.05
+        assert np.mean(speed_evaluation.relative_error(est, truth)) < 0.05
 
 
 # --- start-up --------------------------------------------------------------------------
@@ -208,10 +208,10 @@ def run_then_stop(stop_at: float, duration: float, rpm: float = 100.0) -> np.nda
 def test_zero_speed_timeout(name: str, timeout: float) -> None:
     t, omega = run_then_stop(0.4, 1.2)
     encoder = QuadratureEncoder(seed=0)
-    counts = encoder.counts(speed.integrate_speed(t, omega))
+    counts = encoder.counts(speed_evaluation.integrate_speed(t, omega))
     last_pulse = t[np.flatnonzero(np.diff(counts))[-1] + 1]
     estimator = make_speed_estimator(name, CPR, zero_speed_timeout=timeout)
-    t_tick, est, _ = speed.simulate(estimator, t, omega, encoder)
+    t_tick, est, _ = speed_evaluation.simulate(estimator, t, omega, encoder)
     quiet = t_tick - last_pulse
     held = (quiet > 0.0) & (quiet < timeout - 1e-3)
     # Until the timeout the last computed speed is held (sec. 3.6: no pulse, no trigger).
@@ -238,7 +238,7 @@ def test_tracking_survives_a_long_standstill() -> None:
     t = samples(rest + 0.1)
     omega = 100.0 * RPM * (1.0 - np.exp(-np.clip(t - rest, 0.0, None) / 0.01))
     estimator = make_speed_estimator("tracking", CPR)
-    t_tick, est, truth = speed.simulate(estimator, t, omega, QuadratureEncoder(seed=0))
+    t_tick, est, truth = speed_evaluation.simulate(estimator, t, omega, QuadratureEncoder(seed=0))
     assert np.all(np.isfinite(est))
     assert np.max(np.abs(est[t_tick < rest])) < 1e-3 * RPM
     moving = t_tick > rest + 0.02
@@ -251,11 +251,15 @@ def test_tracking_survives_a_long_standstill() -> None:
 
 @pytest.mark.parametrize("name", ESTIMATOR_NAMES)
 def test_reset_forgets_everything(name: str) -> None:
-    t, omega = speed.thesis_speed_profile(0.6, seed=3)
+    t, omega = speed_evaluation.thesis_speed_profile(0.6, seed=3)
     encoder = QuadratureEncoder(seed=1)
-    counts = encoder.counts(speed.integrate_speed(t, omega)) + 12345  # anywhere on the wheel
+    counts = (
+        encoder.counts(speed_evaluation.integrate_speed(t, omega)) + 12345
+    )  # anywhere on the wheel
     used = make_speed_estimator(name, CPR)
-    first = speed.run_estimator(used, t, counts[::-1].copy(), 20)[1]  # run_estimator resets
+    first = speed_evaluation.run_estimator(used, t, counts[::-1].copy(), 20)[
+        1
+    ]  # run_estimator resets
     assert np.any(first != 0.0)
     for k in range(10):  # dirty it again, then reset by hand
         used.update(t[20 * k : 20 * k + 20] + 5.0, counts[20 * k : 20 * k + 20] - 99)
@@ -270,8 +274,8 @@ def test_reset_forgets_everything(name: str) -> None:
 def test_tick_boundaries_do_not_matter(name: str) -> None:
     # State carries across calls: 20-sample ticks, 7-sample chunks and single samples
     # give the same estimate at the same sample.
-    t, omega = speed.thesis_speed_profile(0.3, seed=2)
-    counts = QuadratureEncoder(seed=2).counts(speed.integrate_speed(t, omega))
+    t, omega = speed_evaluation.thesis_speed_profile(0.3, seed=2)
+    counts = QuadratureEncoder(seed=2).counts(speed_evaluation.integrate_speed(t, omega))
     results = []
     for chunk in (20, 7, 1):
         estimator = make_speed_estimator(name, CPR)
@@ -288,15 +292,15 @@ def test_tick_boundaries_do_not_matter(name: str) -> None:
 
 
 def test_thesis_profile() -> None:
-    t, omega = speed.thesis_speed_profile()
+    t, omega = speed_evaluation.thesis_speed_profile()
     assert t.size == 200_000
     assert t[1] - t[0] == pytest.approx(1.0 / SAMPLE_RATE)
     assert omega[0] == 0.0
     assert np.max(np.abs(omega)) == pytest.approx(500.0 * RPM)
     assert np.sum(np.diff(np.sign(omega[1:])) != 0) >= 6  # sign changes
-    _, omega2 = speed.thesis_speed_profile()
+    _, omega2 = speed_evaluation.thesis_speed_profile()
     np.testing.assert_array_equal(omega, omega2)
-    assert not np.array_equal(omega, speed.thesis_speed_profile(seed=1)[1])
+    assert not np.array_equal(omega, speed_evaluation.thesis_speed_profile(seed=1)[1])
 
 
 def test_hybrid_reproduces_the_thesis_figure(thesis_results: dict[str, dict]) -> None:
@@ -329,18 +333,18 @@ def test_tracking_beats_the_hybrid(thesis_results: dict[str, dict]) -> None:
 def test_tracking_beats_the_hybrid_on_other_seeds() -> None:
     # Not tuned to one profile: a different profile and code wheel, and a faster band.
     for seed, band in ((7, (0.2, 2.0)), (8, (0.5, 5.0))):
-        t, omega = speed.thesis_speed_profile(4.0, seed=seed, band=band)
+        t, omega = speed_evaluation.thesis_speed_profile(4.0, seed=seed, band=band)
         encoder = QuadratureEncoder(seed=seed)
-        hybrid = speed.evaluate("hybrid", t, omega, encoder)
-        tracking = speed.evaluate("tracking", t, omega, encoder)
+        hybrid = speed_evaluation.evaluate("hybrid", t, omega, encoder)
+        tracking = speed_evaluation.evaluate("tracking", t, omega, encoder)
         assert tracking["mean_relative_error"] < hybrid["mean_relative_error"]
         assert tracking["lag"] <= hybrid["lag"]
 
 
 def test_default_table_is_the_calibration_output() -> None:
     # HYBRID_WINDOWS is what sec. 3.4's calibration gives on a held-out profile/wheel.
-    t, omega = speed.thesis_speed_profile(seed=1)
-    table = speed.calibrate_window_table(t, omega, QuadratureEncoder(seed=1))
+    t, omega = speed_evaluation.thesis_speed_profile(seed=1)
+    table = speed_evaluation.calibrate_window_table(t, omega, QuadratureEncoder(seed=1))
     assert table == speed.HYBRID_WINDOWS
     assert len(table) == len(speed.HYBRID_SECTION_EDGES_RPM) + 1
     assert min(table) >= 2 and max(table) <= 120  # the thesis's limits
@@ -350,17 +354,19 @@ def test_default_table_is_the_calibration_output() -> None:
 
 
 def test_alignment_lag_recovers_a_pure_delay() -> None:
-    t, omega = speed.thesis_speed_profile(2.0, seed=4)
+    t, omega = speed_evaluation.thesis_speed_profile(2.0, seed=4)
     t_tick = t[19::20]
     for delay in (0.0, 2.0e-3, 3.33e-3):
         delayed = np.interp(t_tick - delay, t, omega)
-        assert speed.alignment_lag(t_tick, delayed, t, omega) == pytest.approx(delay, abs=2e-5)
+        assert speed_evaluation.alignment_lag(t_tick, delayed, t, omega) == pytest.approx(
+            delay, abs=2e-5
+        )
 
 
 def test_relative_error_uses_the_floor() -> None:
-    floor = speed.RELATIVE_ERROR_FLOOR
+    floor = speed_evaluation.RELATIVE_ERROR_FLOOR
     assert floor == pytest.approx(25.0 * RPM)
-    rel = speed.relative_error(np.array([11.0, 1.0, -1.0]), np.array([10.0, 0.0, 0.0]))
+    rel = speed_evaluation.relative_error(np.array([11.0, 1.0, -1.0]), np.array([10.0, 0.0, 0.0]))
     np.testing.assert_allclose(rel, [0.1, 1.0 / floor, 1.0 / floor])
 
 

@@ -587,7 +587,8 @@ def _add_operator_parser(sub: Any) -> None:
 
 def cmd_export(args: argparse.Namespace) -> int:
     """Write a logged run (its MCAP files, in order) as run-file CSVs, a Foxglove MCAP, or both."""
-    from pendulab.logs.runlog import RunLogError, export_csv
+    from pendulab.logs.csv_export import export_csv
+    from pendulab.logs.runlog import RunLogError
 
     if args.csv is None and args.foxglove is None:
         args.export_parser.error("give --csv DIR, --foxglove OUT.mcap or both")

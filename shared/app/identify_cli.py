@@ -144,6 +144,8 @@ def _parse_anchor(text: str) -> tuple[str, float, float]:
 
 def _motor(args: argparse.Namespace, p: Any) -> Outcome:
     from pendulab.identify import motor as im
+    from pendulab.identify import motor_experiment as ime
+    from pendulab.identify.motor_figures import motor_figures
 
     motor = args.motor
     known = im.MotorParams.from_hbridge(p, motor)
@@ -159,7 +161,7 @@ def _motor(args: argparse.Namespace, p: Any) -> Outcome:
     given_anchor = _parse_anchor(args.anchor) if args.anchor else None
     truth: dict[str, float] = {}
     if args.emulate:
-        protocol = im.QUICK_PROTOCOL if args.quick else im.MotorProtocol()
+        protocol = ime.QUICK_PROTOCOL if args.quick else ime.MotorProtocol()
         _progress(
             f"emulating motor {motor} of {args.params_name}: {len(protocol.frequencies)} "
             f"harmonic segments from {min(protocol.frequencies):g} to "
@@ -167,7 +169,7 @@ def _motor(args: argparse.Namespace, p: Any) -> Outcome:
         )
         from pendulab.sensing.encoders import QuadratureEncoder
 
-        run = im.emulate_motor_experiment(
+        run = ime.emulate_motor_experiment(
             known, protocol, encoder=QuadratureEncoder(seed=args.seed)
         )
         # On the emulated rig the resistance is "measured" exactly, as an ohmmeter
@@ -231,7 +233,7 @@ def _motor(args: argparse.Namespace, p: Any) -> Outcome:
         experiment,
         comparison,
         result.notes,
-        lambda: im.motor_figures(result, motor=motor),
+        lambda: motor_figures(result, motor=motor),
     )
 
 
@@ -561,7 +563,7 @@ def _write_report(directory: Path, procedure: str, outcome: Outcome) -> Path:
 
 def cmd_identify(args: argparse.Namespace) -> int:
     """Run one identification procedure and write its outputs."""
-    from pendulab.identify.motor import IdentificationError
+    from pendulab.identify.fitting import IdentificationError
 
     procedure = args.procedure
     rig = RIG_OF[procedure]

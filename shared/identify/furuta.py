@@ -44,7 +44,7 @@ from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
-from pendulab.identify.motor import (
+from pendulab.identify.fitting import (
     IdentificationError,
     Progress,
     least_squares_covariance,

@@ -29,107 +29,47 @@ resistance) and a prior on ``beta`` (Table 4.4.1's nominal by default). The repo
 Units: angles in rad, speeds in rad/s, voltages in V. A run's row ``k`` holds the
 voltage applied over the sample period that ends at ``t[k]`` and the angle read at
 ``t[k]``, as in the run CSVs (docs/formats.md).
+
+The error, the progress callback and the least-squares helpers every identification
+procedure shares are in :mod:`pendulab.identify.fitting`.
+
+This module holds the procedure, the motor model (:class:`MotorParams`,
+:func:`motor_response`, the prototype) and the record it reads (:class:`MotorRun`). The
+emulated experiment (the protocol of plateaus, steps and sine inputs, the simulated
+motor, :func:`~pendulab.identify.motor_experiment.emulate_motor_experiment`) is in
+:mod:`pendulab.identify.motor_experiment`; the figures
+(:func:`~pendulab.identify.motor_figures.motor_figures`) are in
+:mod:`pendulab.identify.motor_figures`. Their old names here still work for one release,
+with a ``DeprecationWarning``.
 """
 
 from __future__ import annotations
 
+import importlib
 import itertools
 import math
-from collections.abc import Callable, Sequence
+import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import Any
 
-import numba
 import numpy as np
+from pendulab.identify.fitting import (
+    IdentificationError,
+    Progress,
+    least_squares_covariance,
+    linear_fit,
+    resolution,
+    sample_period,
+)
 from pendulab.plant.hbridge import HBridgeParams
-from pendulab.sensing.encoders import QuadratureEncoder
-from scipy.linalg import expm
 from scipy.optimize import OptimizeResult, least_squares
-
-if TYPE_CHECKING:
-    from matplotlib.figure import Figure
-
-Progress = Callable[[str], None]
-"""A callback told what a long procedure is doing (the CLI prints it on stderr)."""
 
 #: Harmonic input amplitude of eq. 4.49 [V].
 HARMONIC_AMPLITUDE = 7.32
 
 
-class IdentificationError(ValueError):
-    """The data cannot support the procedure; the message says what is missing."""
-
-
 # --------------------------------------------------------------------------- helpers
-
-
-def least_squares_covariance(
-    result: OptimizeResult, *, scale_by_residual: bool = True
-) -> np.ndarray:
-    """Covariance of a :func:`scipy.optimize.least_squares` solution.
-
-    Parameters
-    ----------
-    result : OptimizeResult
-        The solver's result (``jac`` and ``fun`` at the solution).
-    scale_by_residual : bool
-        Multiply by ``s^2 = |r|^2 / (m - n)``, the residual variance, as for residuals
-        in data units. Off when the residuals are already divided by their 1-sigma.
-
-    Returns
-    -------
-    numpy.ndarray, shape (n, n)
-        ``s^2 (J^T J)^-1`` (pseudo-inverse where ``J`` is rank deficient).
-    """
-    jac = np.atleast_2d(result.jac)
-    m, n = jac.shape
-    cov = np.linalg.pinv(jac.T @ jac)
-    if scale_by_residual:
-        dof = max(m - n, 1)
-        cov = cov * float(result.fun @ result.fun) / dof
-    return cov
-
-
-def linear_fit(X: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Least-squares coefficients of ``X c = y`` by the normal equations.
-
-    For the few well-scaled columns used here (sines, offsets, step shapes) the normal
-    equations are accurate enough, and they need only matrix products: LAPACK's
-    factorisations of tall matrices run many times slower on a shared machine, where
-    their threads contend for the cores.
-    """
-    return np.linalg.solve(X.T @ X, X.T @ y)
-
-
-def resolution(values: np.ndarray, default: float = 0.0) -> float:
-    """The smallest step between distinct values (an encoder's count), or ``default``."""
-    steps = np.diff(np.unique(values))
-    steps = steps[steps > 0]
-    return float(steps.min()) if steps.size else default
-
-
-def sample_period(t: np.ndarray) -> float:
-    """The sample period of a uniformly sampled record.
-
-    Raises
-    ------
-    IdentificationError
-        Fewer than three samples, or a step more than 1 % off the median (named with
-        its time), or a time column that does not increase.
-    """
-    if t.size < 3:
-        raise IdentificationError(f"need at least 3 samples, got {t.size}")
-    steps = np.diff(t)
-    dt = float(np.median(steps))
-    if not dt > 0:
-        raise IdentificationError("column 't' must increase")
-    worst = int(np.argmax(np.abs(steps - dt)))
-    if abs(steps[worst] - dt) > 0.01 * dt:
-        raise IdentificationError(
-            f"column 't' is not uniformly sampled: step {steps[worst]:.6g} s at "
-            f"t = {t[worst]:.6g} s against the median {dt:.6g} s"
-        )
-    return dt
 
 
 def sine_fit(
@@ -337,142 +277,7 @@ def zoh_correction(omega: np.ndarray, dt: float) -> np.ndarray:
     return np.sinc(x / np.pi) * np.exp(1j * x)
 
 
-# ----------------------------------------------------------------- emulated experiment
-
-
-@numba.njit(cache=True)
-def _zoh_run(Ad: np.ndarray, Bd: np.ndarray, v: np.ndarray, out: np.ndarray) -> None:
-    """``x[k] = Ad x[k-1] + Bd v[k]`` from rest; ``out[k]`` is the angle ``x[k][0]``."""
-    n = Ad.shape[0]
-    x = np.zeros(n)
-    nxt = np.zeros(n)
-    out[0] = 0.0
-    for k in range(1, v.size):
-        for i in range(n):
-            acc = Bd[i] * v[k]
-            for j in range(n):
-                acc += Ad[i, j] * x[j]
-            nxt[i] = acc
-        for i in range(n):
-            x[i] = nxt[i]
-        out[k] = x[0]
-
-
-def simulate_motor(m: MotorParams, v: np.ndarray, dt: float) -> np.ndarray:
-    """Shaft angle of an unloaded motor under held voltages, eq. 4.12, exactly.
-
-    States ``(theta, omega, i)``: ``L di/dt = v - R i - k_e omega``, ``J domega/dt =
-    k_t i - beta omega`` (eq. 4.12 prints ``+beta omega``; friction opposes motion, as
-    in :func:`pendulab.plant.hbridge.rhs_second_order`). The voltage is piecewise constant,
-    so the zero-order-hold discretisation is exact.
-
-    Parameters
-    ----------
-    m : MotorParams
-    v : numpy.ndarray
-        ``v[k]`` is held over the period ending at ``k dt``; ``v[0]`` is not used.
-    dt : float
-
-    Returns
-    -------
-    numpy.ndarray
-        ``theta[k]`` at ``k dt`` [rad], from rest at zero.
-    """
-    A = np.array(
-        [[0.0, 1.0, 0.0], [0.0, -m.beta / m.J, m.k_t / m.J], [0.0, -m.k_e / m.L, -m.R / m.L]]
-    )
-    B = np.array([0.0, 0.0, 1.0 / m.L])
-    M = np.zeros((4, 4))
-    M[:3, :3] = A
-    M[:3, 3] = B
-    E = expm(M * dt)
-    out = np.empty(v.size)
-    _zoh_run(
-        np.ascontiguousarray(E[:3, :3]), np.ascontiguousarray(E[:3, 3]), np.asarray(v, float), out
-    )
-    return out
-
-
-@dataclass(frozen=True)
-class MotorProtocol:
-    """The seed's experiment on one motor-driver pair (sec. 4.4), as a voltage sequence.
-
-    Parameters
-    ----------
-    dc_levels : sequence of float
-        Voltages of the DC curve, each held ``hold`` seconds (Fig. 4.4.1: the whole
-        +/-24 V range).
-    step_voltage : float
-        The reversal steps go from ``+step_voltage`` to ``-step_voltage`` and back
-        (top speed to top speed, "repeated three times").
-    steps : int
-    hold : float
-        Length of each plateau [s].
-    frequencies : sequence of float
-        Forcing frequencies of eq. 4.49 [rad/s].
-    amplitude : float
-        Harmonic amplitude [V] (7.32 V in eq. 4.49).
-    settle : float
-        Time at the start of each harmonic segment left for the transient [s].
-    cycles : int
-        Fewest whole periods per harmonic segment after ``settle``.
-    min_cycle_time : float
-        Shortest analysed part of a harmonic segment [s] (more periods at high
-        frequency, where the encoder's quantisation is coarse against the amplitude).
-    gap : float
-        Zero-voltage pause between parts [s].
-    dt : float
-        Sample period [s] (the rig's 1 kHz tick).
-    """
-
-    dc_levels: Sequence[float] = tuple(float(v) for v in range(-24, 25, 4))
-    step_voltage: float = 24.0
-    steps: int = 3
-    hold: float = 0.6
-    frequencies: Sequence[float] = (
-        0.1, 0.3, 1.0, 3.0, 10.0, 20.0, 40.0, 60.0, 80.0, 100.0, 120.0, 140.0, 160.0, 170.0,
-        180.0, 190.0, 200.0, 220.0, 250.0, 300.0, 350.0, 400.0, 500.0, 600.0,
-    )  # fmt: skip
-    amplitude: float = HARMONIC_AMPLITUDE
-    settle: float = 0.5
-    cycles: int = 3
-    min_cycle_time: float = 2.0
-    gap: float = 0.3
-    dt: float = 1e-3
-
-    def voltages(self) -> np.ndarray:
-        """The voltage column: ``v[k]`` held over the period ending at ``k dt``."""
-        dt = self.dt
-        parts: list[np.ndarray] = [np.zeros(round(self.gap / dt))]
-        n_hold = round(self.hold / dt)
-        for level in self.dc_levels:
-            parts.append(np.full(n_hold, level))
-        sign = 1.0
-        parts.append(np.full(n_hold, sign * self.step_voltage))
-        for _ in range(self.steps):
-            sign = -sign
-            parts.append(np.full(n_hold, sign * self.step_voltage))
-        parts.append(np.zeros(round(self.gap / dt)))
-        for w in self.frequencies:
-            period = 2 * math.pi / w
-            n_cycles = max(self.cycles, math.ceil(self.min_cycle_time / period))
-            n = round((self.settle + n_cycles * period) / dt)
-            # The command for a period is computed at its start (k - 1) dt.
-            tk = dt * np.arange(n)
-            parts.append(self.amplitude * np.sin(w * tk))
-            parts.append(np.zeros(round(self.gap / dt)))
-        return np.concatenate(parts)
-
-
-#: A short protocol for tests: a coarse frequency grid, short plateaus.
-QUICK_PROTOCOL = MotorProtocol(
-    dc_levels=(-24.0, -12.0, 0.0, 12.0, 24.0),
-    hold=0.4,
-    frequencies=(5.0, 20.0, 60.0, 120.0, 160.0, 180.0, 200.0, 250.0, 400.0, 600.0),
-    cycles=3,
-    min_cycle_time=0.6,
-    settle=0.3,
-)
+# ------------------------------------------------------------------ recorded run
 
 
 @dataclass(frozen=True)
@@ -482,27 +287,6 @@ class MotorRun:
     t: np.ndarray
     v: np.ndarray
     theta: np.ndarray
-
-
-def emulate_motor_experiment(
-    truth: MotorParams,
-    protocol: MotorProtocol = MotorProtocol(),
-    *,
-    encoder: QuadratureEncoder | None = None,
-) -> MotorRun:
-    """Run the protocol on an emulated unloaded motor read by a 500-line encoder.
-
-    Sec. 4.4 identifies each motor-driver pair unloaded, so the emulation is the single
-    motor of eq. 4.12 with the parameters of one motor of an H-bridge set, not the
-    whole rig: the carriage, belt and pendulum would only add the load the thesis
-    removes. The angle is what the counter reads (2000 counts per turn, seeded
-    pulse-width errors, :class:`pendulab.sensing.encoders.QuadratureEncoder`).
-    """
-    v = protocol.voltages()
-    theta = simulate_motor(truth, v, protocol.dt)
-    enc = encoder or QuadratureEncoder(seed=1)
-    measured = enc.counts(theta) * enc.rad_per_count
-    return MotorRun(t=protocol.dt * np.arange(v.size), v=v, theta=measured)
 
 
 # ------------------------------------------------------------------ segmentation
@@ -1150,124 +934,28 @@ def identify_motor(
     return MotorIdentification(dc, steps, list(points), frf, methods, target, fit, notes)
 
 
-# ------------------------------------------------------------------ figures
+# ------------------------------------------------------------------ moved names
+
+#: Public names that moved out of this module -> the module that holds them now.
+_MOVED: dict[str, str] = {
+    "simulate_motor": "pendulab.identify.motor_experiment",
+    "MotorProtocol": "pendulab.identify.motor_experiment",
+    "QUICK_PROTOCOL": "pendulab.identify.motor_experiment",
+    "emulate_motor_experiment": "pendulab.identify.motor_experiment",
+    "motor_figures": "pendulab.identify.motor_figures",
+}
 
 
-def motor_figures(
-    result: MotorIdentification, *, motor: int | None = None
-) -> list[tuple[str, Figure]]:
-    """The figures of sec. 4.4: DC curve, step fits, a harmonic segment, Bode plots.
-
-    Returns ``(caption, figure)`` pairs for :func:`pendulab.identify.report.write_html_report`;
-    matplotlib is imported here only.
-    """
-    from pendulab.identify.report import new_figure
-
-    label = f"motor {motor}" if motor else "motor"
-    figs: list[tuple[str, Figure]] = []
-
-    fig, ax = new_figure(width=6.4, height=4.2)
-    dc = result.dc
-    ax.errorbar(dc.speed, dc.voltage, xerr=dc.speed_sigma, fmt="o", color="k", label="plateaus")
-    w = np.linspace(dc.speed.min(), dc.speed.max(), 2)
-    ax.plot(w, dc.k_e * w, "r-", label=f"$V = k_e\\Omega$, $k_e$ = {dc.k_e:.4g} V s/rad")
-    ax.set_xlabel("steady speed [rad/s]")
-    ax.set_ylabel("voltage [V]")
-    ax.set_title(f"DC voltage-speed curve, {label} (eq. 4.42, Fig. 4.4.3)")
-    ax.grid(True, alpha=0.3)
-    ax.legend()
-    figs.append((f"DC voltage-speed curve of {label}: plateau speeds and eq. 4.42's line", fig))
-
-    if result.steps:
-        fig, axes = new_figure(1, 2, width=9.0, height=3.8)
-        for ax, kind in zip(axes, ("position", "speed"), strict=True):
-            first = next((s for s in result.steps if s.kind == kind), None)
-            if first is None:
-                continue
-            p = first.prototype
-            ax.plot(first.tau * 1e3, first.data, "k.", ms=3, label="measured")
-            ax.plot(first.tau * 1e3, first.model, "r-", label="prototype fit")
-            ax.set_xlabel("time from step [ms]")
-            ax.set_ylabel("angle [rad]" if kind == "position" else "speed [rad/s]")
-            eq = "4.48" if kind == "position" else "4.46"
-            ax.set_title(
-                f"{kind} step, eq. {eq}: $\\zeta$={p.zeta:.3f}, $\\omega_n$={p.omega_n:.4g}"
-            )
-            ax.grid(True, alpha=0.3)
-            ax.legend()
-        fig.suptitle(f"Step responses, {label} (Fig. 4.4.5-4.4.10)")
-        figs.append((f"First reversal step of {label} fitted with eq. 4.48 and eq. 4.46", fig))
-
-    example = min(result.harmonics, key=lambda h: abs(h.omega - 70.0))
-    fig, (ax, ax_v) = new_figure(1, 2, width=9.0, height=3.8)
-    tt = example.t - example.t[0]
-    ax.plot(tt, example.speed, color="0.6", lw=0.8, label="speed (central difference)")
-    ax.plot(tt, example.filtered, "b-", lw=1.2, label="band-passed")
-    A, phi = example.speed_fit
-    ax.plot(
-        tt,
-        A * np.sin(example.omega * example.t + phi) + example.speed.mean(),
-        "r--",
-        label="eq. 4.50 fit",
+def __getattr__(name: str) -> Any:
+    """The moved names, kept for one release with a ``DeprecationWarning`` (PEP 562)."""
+    home = _MOVED.get(name)
+    if home is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(home), name)
+    warnings.warn(
+        f"pendulab.identify.motor.{name} is now {home}.{name}; the old name goes in the "
+        "next release",
+        DeprecationWarning,
+        stacklevel=2,
     )
-    shown = min(tt[-1], 3 * 2 * math.pi / example.omega)  # three periods
-    ax.set_xlim(0, shown)
-    ax.set_xlabel("time in segment [s]")
-    ax.set_ylabel("speed [rad/s]")
-    ax.set_title(f"segment at {example.omega:.4g} rad/s (Fig. 4.4.13-4.4.14)")
-    ax.legend(fontsize=8)
-    ax.grid(True, alpha=0.3)
-    ax = ax_v
-    ax.plot(tt, example.voltage, "k.", ms=2, label="voltage")
-    A, phi = example.voltage_fit
-    ax.plot(tt, A * np.sin(example.omega * example.t + phi), "r-", label="eq. 4.50 fit")
-    ax.set_xlim(0, shown)
-    ax.set_xlabel("time in segment [s]")
-    ax.set_ylabel("voltage [V]")
-    ax.set_title("input (Fig. 4.4.15)")
-    ax.legend(fontsize=8)
-    ax.grid(True, alpha=0.3)
-    figs.append(
-        (
-            f"Harmonic segment nearest 70 rad/s: band-passed speed and eq. 4.50 fits "
-            f"(Fig. 4.4.13-4.4.15), {label}",
-            fig,
-        )
-    )
-
-    fig, (mag, ph) = new_figure(2, 1, width=7.0, height=3.2, sharex=True)
-    frf = result.frf
-    wgrid = np.geomspace(
-        min(frf.omega.min(), 1.0), max(frf.omega.max(), 1.5 * result.target.prototype.omega_n), 400
-    )
-    mag.errorbar(
-        frf.omega, 20 * np.log10(np.abs(frf.response)),
-        yerr=20 / np.log(10) * frf.sigma_rel, fmt="ko", ms=4, label="measured (eq. 4.49-4.50)",
-    )  # fmt: skip
-    ph.plot(frf.omega, np.degrees(np.unwrap(np.angle(frf.response))), "ko", ms=4)
-    styles = {"position": "g:", "speed": "m-.", "frequency": "b--"}
-    for method, p in result.methods.items():
-        H = p.response(wgrid)
-        mag.plot(wgrid, 20 * np.log10(np.abs(H)), styles[method], label=f"{method} prototype")
-        ph.plot(wgrid, np.degrees(np.unwrap(np.angle(H))), styles[method])
-    H = motor_response(result.fit.params, wgrid)
-    mag.plot(
-        wgrid, 20 * np.log10(np.abs(H)), "r-", lw=1.5, label="fitted R, L, beta, k_t (eq. 4.39)"
-    )
-    ph.plot(wgrid, np.degrees(np.unwrap(np.angle(H))), "r-", lw=1.5)
-    mag.set_xscale("log")
-    mag.set_ylabel("|Omega/V| [dB rad/s/V]")
-    ph.set_ylabel("phase [deg]")
-    ph.set_xlabel("frequency [rad/s]")
-    mag.set_title(f"Transfer function, {label} (Fig. 4.4.18-4.4.24)")
-    for a in (mag, ph):
-        a.grid(True, which="both", alpha=0.3)
-    mag.legend(fontsize=8)
-    figs.append(
-        (
-            f"Frequency response of {label}: measured points, the three prototypes and the "
-            "fitted motor parameters (Fig. 4.4.18-4.4.24)",
-            fig,
-        )
-    )
-    return figs
+    return value

@@ -11,7 +11,8 @@ from typing import Any
 
 import numpy as np
 from pendulab.logs.runs import from_arrays
-from pendulab.sensing.augmented import AugmentedModel, emulator_for
+from pendulab.sensing.augmented import AugmentedModel
+from pendulab.sensing.augmented_emulators import emulator_for
 from pendulab.sensing.encoders import Potentiometer, QuadratureEncoder
 
 

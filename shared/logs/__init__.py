@@ -2,7 +2,7 @@
 accounting, CSV export), the run-file CSV format the identification reads, and the
 Foxglove-ready JSON form of a log.
 
-Modules: ``runlog``, ``runs``, ``foxglove``.
+Modules: ``runlog``, ``csv_export``, ``runs``, ``foxglove``.
 
 May import: :mod:`pendulab.wire`, :mod:`pendulab.plant`, :mod:`pendulab.common`.
 """

@@ -17,7 +17,7 @@ command for one period, then publishes the readings at the period's end with the
 command it applied). Columns beyond the rig's are ignored; lines starting with ``#``
 are comments. Time must be strictly increasing, every value a finite number.
 
-A logger MCAP file is read through :func:`pendulab.logs.runlog.export_csv`: the rig's CSV
+A logger MCAP file is read through :func:`pendulab.logs.csv_export.export_csv`: the rig's CSV
 (``hbridge`` or ``furuta``) of the run it belongs to, all rotated parts in order. A
 ``pendulum`` run from an MCAP is the H-bridge rig's ``t, theta_p`` with the carriage
 standing still (it is refused if the motors turned).
@@ -348,7 +348,8 @@ def _run_parts(path: Path) -> list[Path]:
 
 
 def _read_mcap(path: Path, rig: str) -> Run:
-    from pendulab.logs.runlog import RunLogError, export_csv
+    from pendulab.logs.csv_export import export_csv
+    from pendulab.logs.runlog import RunLogError
 
     kind = "hbridge" if rig == "pendulum" else rig
     parts = _run_parts(path)

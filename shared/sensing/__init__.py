@@ -3,7 +3,8 @@ potentiometer, speed estimators, the emulated rig (plant plus sensors, the emula
 acquisition runs), models augmented with effects the nominal ones leave out, and the
 state estimators.
 
-Modules: ``encoders``, ``speed``, ``emulator``, ``augmented``, ``estimation``.
+Modules: ``encoders``, ``speed``, ``speed_evaluation``, ``emulator``, ``augmented``,
+``augmented_emulators``, ``estimation``.
 
 May import: :mod:`pendulab.plant`, :mod:`pendulab.common`.
 """

@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 from pendulab.identify.diagnose.data import Prepared
-from pendulab.identify.motor import IdentificationError
+from pendulab.identify.fitting import IdentificationError
 from pendulab.sensing.augmented import AugmentedModel, Effect
 
 
