@@ -13,7 +13,9 @@ import importlib
 import importlib.machinery
 import sys
 import warnings
+from collections.abc import Callable, Mapping
 from types import ModuleType
+from typing import Any
 
 #: Old module name -> the module that holds it now.
 MOVED: dict[str, str] = {
@@ -110,6 +112,30 @@ class _MovedModules:
 
     def exec_module(self, module: ModuleType) -> None:
         """Nothing to run: the module was imported under its new name."""
+
+
+def moved_names(module: str, moved: Mapping[str, str]) -> Callable[[str], Any]:
+    """A module-level ``__getattr__`` (PEP 562) for the names that left ``module``.
+
+    ``moved`` maps each old name to the module that holds it now. Reading one gives the
+    object from there and a ``DeprecationWarning`` naming the new place, at the reader's
+    line; any other missing name is the usual ``AttributeError``. A split module ends
+    with ``__getattr__ = moved_names(__name__, {...})``.
+    """
+
+    def __getattr__(name: str) -> Any:  # noqa: N807 - it becomes the module's (PEP 562)
+        home = moved.get(name)
+        if home is None:
+            raise AttributeError(f"module {module!r} has no attribute {name!r}")
+        value = getattr(importlib.import_module(home), name)
+        warnings.warn(
+            f"{module}.{name} is now {home}.{name}; the old name goes in the next release",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return value
+
+    return __getattr__
 
 
 def install() -> None:

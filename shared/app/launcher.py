@@ -48,7 +48,6 @@ import socket
 import subprocess
 import sys
 import time
-import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -58,6 +57,7 @@ from typing import IO, Any, TextIO
 import zenoh
 
 # Also the launcher's names, as they were before they moved (users' scripts call them).
+from pendulab._compat import moved_names
 from pendulab.app.deployment import DEFAULT_CONFIGS as DEFAULT_CONFIGS
 from pendulab.app.deployment import client_settings as client_settings
 from pendulab.app.deployment import load_config as load_config
@@ -897,16 +897,6 @@ _MOVED_TO_SUPERVISION = frozenset(
 )
 
 
-def __getattr__(name: str) -> Any:
-    """The names moved to :mod:`pendulab.app.supervision`, with a deprecation (PEP 562)."""
-    if name in _MOVED_TO_SUPERVISION:
-        from pendulab.app import supervision
-
-        warnings.warn(
-            f"pendulab.app.launcher.{name} is now pendulab.app.supervision.{name}; "
-            "the old name goes in the next release",
-            DeprecationWarning,
-            stacklevel=2,
-        )
-        return getattr(supervision, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = moved_names(
+    __name__, dict.fromkeys(_MOVED_TO_SUPERVISION, "pendulab.app.supervision")
+)

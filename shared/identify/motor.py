@@ -45,15 +45,13 @@ with a ``DeprecationWarning``.
 
 from __future__ import annotations
 
-import importlib
 import itertools
 import math
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
+from pendulab._compat import moved_names
 from pendulab.identify.fitting import (
     IdentificationError,
     Progress,
@@ -946,16 +944,4 @@ _MOVED: dict[str, str] = {
 }
 
 
-def __getattr__(name: str) -> Any:
-    """The moved names, kept for one release with a ``DeprecationWarning`` (PEP 562)."""
-    home = _MOVED.get(name)
-    if home is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(home), name)
-    warnings.warn(
-        f"pendulab.identify.motor.{name} is now {home}.{name}; the old name goes in the "
-        "next release",
-        DeprecationWarning,
-        stacklevel=2,
-    )
-    return value
+__getattr__ = moved_names(__name__, _MOVED)

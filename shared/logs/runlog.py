@@ -41,7 +41,6 @@ import math
 import os
 import re
 import time
-import warnings
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
@@ -50,6 +49,7 @@ from typing import Any
 
 import msgpack
 from pendulab import __version__
+from pendulab._compat import moved_names
 from pendulab.wire.keys import check_rig_id
 from pendulab.wire.messages import (
     MAX_PAYLOAD_BYTES,
@@ -742,16 +742,4 @@ _MOVED_TO_CSV_EXPORT = frozenset(
 )
 
 
-def __getattr__(name: str) -> Any:
-    """The names moved to :mod:`pendulab.logs.csv_export`, with a DeprecationWarning (PEP 562)."""
-    if name in _MOVED_TO_CSV_EXPORT:
-        from pendulab.logs import csv_export
-
-        warnings.warn(
-            f"pendulab.logs.runlog.{name} is now pendulab.logs.csv_export.{name}; "
-            "the old name goes in the next release",
-            DeprecationWarning,
-            stacklevel=2,
-        )
-        return getattr(csv_export, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = moved_names(__name__, dict.fromkeys(_MOVED_TO_CSV_EXPORT, "pendulab.logs.csv_export"))

@@ -47,13 +47,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import warnings
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
 
 import numba
 import numpy as np
+from pendulab._compat import moved_names
 from pendulab.common.fileio import atomic_write_text
 from pendulab.plant import furuta, hbridge, pendulum
 from pendulab.plant.effects import (
@@ -950,16 +950,6 @@ _MOVED_TO_EMULATORS = frozenset(
 )
 
 
-def __getattr__(name: str) -> Any:
-    """A moved name, from its new module, with a ``DeprecationWarning`` (PEP 562)."""
-    if name in _MOVED_TO_EMULATORS:
-        from pendulab.sensing import augmented_emulators
-
-        warnings.warn(
-            f"pendulab.sensing.augmented.{name} is now "
-            f"pendulab.sensing.augmented_emulators.{name}; the old name goes in the next release",
-            DeprecationWarning,
-            stacklevel=2,
-        )
-        return getattr(augmented_emulators, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = moved_names(
+    __name__, dict.fromkeys(_MOVED_TO_EMULATORS, "pendulab.sensing.augmented_emulators")
+)

@@ -30,11 +30,11 @@ is :mod:`pendulab.sensing.speed_evaluation`.
 from __future__ import annotations
 
 import math
-import warnings
 from typing import Any, Protocol, runtime_checkable
 
 import numba
 import numpy as np
+from pendulab._compat import moved_names
 
 RPM = 2.0 * math.pi / 60.0
 """One revolution per minute in rad/s."""
@@ -911,16 +911,6 @@ _MOVED_TO_EVALUATION = frozenset(
 )
 
 
-def __getattr__(name: str) -> Any:
-    """A moved name, from its new module, with a ``DeprecationWarning`` (PEP 562)."""
-    if name in _MOVED_TO_EVALUATION:
-        from pendulab.sensing import speed_evaluation
-
-        warnings.warn(
-            f"pendulab.sensing.speed.{name} is now pendulab.sensing.speed_evaluation.{name}; "
-            "the old name goes in the next release",
-            DeprecationWarning,
-            stacklevel=2,
-        )
-        return getattr(speed_evaluation, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = moved_names(
+    __name__, dict.fromkeys(_MOVED_TO_EVALUATION, "pendulab.sensing.speed_evaluation")
+)
