@@ -206,3 +206,22 @@ def test_a_gain_nonlinearity_whose_pendulum_crosses_the_blind_zone_is_named(
     assert d.effect == "gain_nonlinearity", summary_text(d)
     assert d.winner is not None and d.winner.effect.values["k"] == pytest.approx(1.0, rel=0.2)
     assert nrmse(d.fit_after) <= 0.5 * nrmse(d.fit_before)
+
+
+def test_a_confirmed_candidate_that_widens_the_free_run_gap_is_not_named(tmp_path: Path) -> None:
+    # A Furuta run with nothing hidden (seed 9038, the fresh family 9000-9039 of
+    # bench/diagnose_accuracy.py): a viscous damping at the arm was confirmed on the
+    # held-out windows, each simulated from its measured state, and named, although the
+    # run simulated from its initial state drifted further (gap x0.51).
+    recorded = truthsim.generate("furuta", [], seed=9038, duration=DURATION)
+    paths = write(recorded, tmp_path, "none")
+    run, nominal = load_run(paths["run"], "furuta"), params.load(paths["params"])
+    d = diagnose(run, nominal, params_source=str(paths["params"]))
+    assert d.winner is None and d.effect == "none"
+    assert d.refused.startswith("viscous_damping") and "widens the gap" in d.refused
+    assert d.fit_after == d.fit_before and d.augmented is d.nominal
+    assert d.refused in summary_text(d) and d.as_json()["refused"] == d.refused
+    # Without the rule the same candidate is named, and its gap is wider.
+    loose = diagnose(run, nominal, require_gap_shrink=False)
+    assert loose.winner is not None and loose.winner.effect.name == "viscous_damping"
+    assert nrmse(loose.fit_after) >= nrmse(loose.fit_before)

@@ -506,12 +506,16 @@ def diagnose_iteratively(
             params_source=source,
             progress=progress,
             also=also,
+            # The later passes are held to it below, after their joint refit.
+            require_gap_shrink=number == 1,
         )
         if number > 1:
             d = fitted_together(d, nominal, settings)
         passes.append(d)
         if d.winner is None:
             stopped = "none"
+            if d.refused:
+                warnings.append(f"pass {number}'s {d.refused}")
             break
         # After the first pass the model already fits: a further effect must also
         # shrink the gap simulated from the initial state, not only the windowed

@@ -47,6 +47,8 @@ def summary_text(d: Diagnosis) -> str:
         if moved:
             lines.append("nominal parameters moved (written in the augmented file):")
             lines += [f"  {line}" for line in moved]
+    elif d.refused:
+        lines.append(f"missing effect: none ({d.refused})")
     else:
         lines.append("missing effect: none (no candidate explains clearly more than noise)")
     lines.append("fit % per channel (simulation from the initial state): before -> after")

@@ -55,6 +55,9 @@ class Diagnosis:
     settings: Settings
     seconds: float
     reference: dict[str, float] = field(default_factory=dict)
+    #: Why the best confirmed candidate was not named after all (``""``: it was, or
+    #: there was none): see ``require_gap_shrink`` of :func:`diagnose`.
+    refused: str = ""
 
     @property
     def effect(self) -> str:
@@ -81,6 +84,7 @@ class Diagnosis:
             "windowed_fit_before": self.windowed_fit_before,
             "windowed_fit_after": self.windowed_fit_after,
             "candidates": [c.as_dict(self.rig) for c in self.candidates],
+            "refused": self.refused,
             "rig": self.rig,
             "run": self.source,
             "params": self.params_source,
@@ -117,6 +121,7 @@ def diagnose(
     params_source: str = "",
     progress: Any = None,
     also: tuple[str, ...] = (),
+    require_gap_shrink: bool = True,
 ) -> Diagnosis:
     """Diagnose a run against the nominal model of its rig (steps 1-3 and 5).
 
@@ -136,6 +141,11 @@ def diagnose(
     also : tuple of str
         Nominal parameters every candidate is fitted with besides its own coupled ones
         (``--iterate``: those the earlier passes moved).
+    require_gap_shrink : bool
+        Name the confirmed winner only if it also shrinks the gap simulated from the
+        initial state (the NRMSE behind the fit table); else the answer is ``none``
+        and :attr:`Diagnosis.refused` says why. ``--iterate`` applies the same rule to
+        its later passes after their joint refit, and passes ``False`` for them.
 
     Returns
     -------
@@ -185,6 +195,23 @@ def diagnose(
     if winner is not None:
         augmented = winner.model or nominal.with_effect(winner.effect)
     sim_after = simulate_free(augmented, prep, winner.zero) if winner else sim_before
+    fit_before = _by_channel(names, fit_percent(prep.y, sim_before, prep.valid))
+    fit_after = _by_channel(names, fit_percent(prep.y, sim_after, prep.valid))
+    refused = ""
+    if winner is not None and require_gap_shrink and nrmse(fit_after) >= nrmse(fit_before):
+        # Confirmed on the held-out windows, each simulated from its own measured state,
+        # yet the model simulated from the run's initial state drifts further from it:
+        # the candidate explains short stretches, not the run. A `none` run of the
+        # fresh family 9000-9039 (seed 9038) was named a viscous damping at the arm
+        # this way, its gap widened 1 / 0.51 times; of some 390 runs diagnosed, one
+        # other named run widened its gap (4022, its friction named, gap x0.61, so
+        # failing the shrink target anyway).
+        refused = (
+            f"{winner.effect.describe(rig)} was confirmed on the held-out windows but "
+            f"widens the gap simulated from the initial state ({nrmse(fit_before):.4g} -> "
+            f"{nrmse(fit_after):.4g}): not named"
+        )
+        winner, augmented, sim_after, fit_after = None, nominal, sim_before, fit_before
     windowed_after = (
         simulate_windows(augmented, prep, "all", winner.zero)[0] if winner else windowed
     )
@@ -197,8 +224,8 @@ def diagnose(
         augmented=augmented,
         winner=winner,
         candidates=results,
-        fit_before=_by_channel(names, fit_percent(prep.y, sim_before, prep.valid)),
-        fit_after=_by_channel(names, fit_percent(prep.y, sim_after, prep.valid)),
+        fit_before=fit_before,
+        fit_after=fit_after,
         windowed_fit_before=_by_channel(names, fit_percent(prep.y, windowed, cov)),
         windowed_fit_after=_by_channel(names, fit_percent(prep.y, windowed_after, cov)),
         localisation=loc,
@@ -208,6 +235,7 @@ def diagnose(
         settings=settings,
         seconds=time.perf_counter() - started,
         reference=reference,
+        refused=refused,
     )
 
 
