@@ -20,14 +20,15 @@ that does not read, is solved again and written anew. Delete the directory at wi
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
-import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from pendulab.common.fileio import atomic_open
 from pendulab.plant.linearize import LinearModel, sort_eigenvalues
 
 #: Environment variable naming the directory for kept Riccati solutions; set empty to
@@ -157,6 +158,7 @@ def cache_directory() -> Path | None:
     return Path(base) / "pendulab" / "lqr"
 
 
+@functools.cache
 def _solver_versions() -> str:
     """python-control's and scipy's versions, read without importing them."""
     from importlib import metadata
@@ -256,17 +258,11 @@ def _read_kept(
 
 
 def _keep(path: Path, **arrays: np.ndarray) -> None:
-    """Write atomically (a reader sees the old file or the whole new one); a directory
+    """Write whole or not at all (:func:`pendulab.common.fileio.atomic_open`); a directory
     that cannot be written only means the next start solves again."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".lqr-", suffix=".npz")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, **arrays)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_open(path, "wb") as f:
+            np.savez(f, **arrays)
     except OSError:
         pass
